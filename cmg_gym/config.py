@@ -161,21 +161,28 @@ class SlewConfig:
         return InitialCondition(**values)
 
 
-def pack_state(ic: InitialCondition) -> np.ndarray:
-    """The kernel's packed state row ``[q, omega, sigma]`` of an initial condition."""
-    q = np.asarray(ic.quaternion, dtype=np.float64)
-    return np.concatenate([q / np.linalg.norm(q), ic.omega, ic.gimbal_angles])
+def pack_states(ics: list[InitialCondition]) -> tuple[np.ndarray, np.ndarray]:
+    """The kernel's packed states ``[q, omega, sigma]`` ``(k, 11)`` and target quaternions
+    ``(k, 4)`` of initial conditions, quaternions renormalized (one code path for both
+    envs, so their states agree to the bit)."""
+    x = np.array([np.concatenate([ic.quaternion, ic.omega, ic.gimbal_angles]) for ic in ics])
+    x[:, :4] /= np.sqrt(np.einsum("ij,ij->i", x[:, :4], x[:, :4]))[:, None]
+    qt = np.array([ic.target_quaternion for ic in ics], dtype=np.float64)
+    return x, qt
 
 
 def check_actions(actions: Any, shape: tuple[int, ...]) -> np.ndarray:
-    """Actions as float64 of the given shape; ``ValueError`` on a wrong shape or NaN/inf."""
-    a = np.asarray(actions, dtype=np.float64)
+    """Actions of the given shape as float32 or float64 (the kernel takes both; others are
+    converted to float64); ``ValueError`` on a wrong shape. NaN/inf are rejected by
+    :func:`cmg_gym.kernel.step`, before any env state changes."""
+    a = np.asarray(actions)
+    if a.dtype != np.float32 and a.dtype != np.float64:
+        try:
+            a = np.asarray(a, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"action: expected numbers, got {actions!r}") from exc
     if a.shape != shape:
         raise ValueError(f"action: expected shape {shape}, got {a.shape}")
-    total = float(a.sum())
-    # One sum is cheaper than isfinite().all(); NaN and inf propagate into it.
-    if not math.isfinite(total) and not np.all(np.isfinite(a)):
-        raise ValueError(f"action: must be finite, got {a.tolist()}")
     return a
 
 

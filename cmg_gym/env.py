@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from cmg_gym import kernel as K
-from cmg_gym.config import SlewConfig, check_actions, pack_state
+from cmg_gym.config import SlewConfig, check_actions, pack_states
 from cmg_gym.params import CMGCluster, Spacecraft
 
 
@@ -195,6 +195,8 @@ class CMGSlewEnv(gym.Env):
         self._inertia_inv = cfg.spacecraft.inertia_inv
         self._p = cfg.kernel_params
         self._x: np.ndarray | None = None
+        self._x_spare = np.empty((1, K.STATE_SIZE))
+        self._time = np.zeros(1)  # the kernel's time argument, refilled each step
         self._qt = np.zeros((1, 4))
         self._t = 0.0
         self._steps = 0
@@ -221,8 +223,7 @@ class CMGSlewEnv(gym.Env):
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         ic = self.config.initial_condition(self.np_random, options)
-        x = pack_state(ic)[None, :]
-        qt = np.asarray(ic.target_quaternion, dtype=np.float64)[None, :]
+        x, qt = pack_states([ic])
         y, obs = K.measure(x, qt, np.zeros(1), self._inertia, self._p)
         self._x, self._qt, self._t, self._steps = x, qt, 0.0, 0
         self._row = y[0]
@@ -237,12 +238,14 @@ class CMGSlewEnv(gym.Env):
         a = check_actions(action, (4,))
         steps = self._steps + 1
         t = steps * self.config.dt
-        y, obs = K.step(
-            self._x, a[None, :], self._qt, np.array([t]), self.config.substeps,
-            self._inertia, self._inertia_inv, self._p,
+        self._time[0] = t
+        # Two state buffers in turn: the kernel writes the new state into the spare one.
+        x_new, y, obs = K.step(
+            self._x, a[None, :], self._qt, self._time, self.config.substeps,
+            self._inertia, self._inertia_inv, self._p, self._x_spare,
         )  # fmt: skip
         row = y[0]
-        self._x = y[:, : K.STATE_SIZE].copy()
+        self._x_spare, self._x = self._x, x_new
         self._t, self._steps, self._row, self._obs = t, steps, row, obs[0]
         reward = float(row[K.REWARD])
         info = info_from_row(row, t)

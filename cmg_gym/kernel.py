@@ -1,4 +1,4 @@
-"""The time-stepping kernel: RK4 over one control interval, numba-compiled.
+"""The time-stepping kernel: RK4 over one control interval, numba-compiled and SIMD.
 
 One implementation serves the single env, the batched env and anything else that
 simulates (controllers, benchmarks). It integrates Eq. (14) for the body rate and
@@ -11,6 +11,18 @@ arithmetic of a 4-CMG step, and the single env must keep up with Pendulum-v1.
 The formulas are the same as in ``physics`` (the tests compare the two); the
 sines and cosines of the gimbal angles at the RK4 stage times are advanced by the
 angle-addition rule, since the angles move linearly within the interval.
+
+Layout, and why: envs are processed in groups of ``LANES`` (one AVX2 register of
+float64) in a scratch array ``W[group, row, lane]`` whose two inner dimensions are
+compile-time constants. Every arithmetic loop runs over the lanes with all of its
+reads and writes in ``W`` at constant offsets, so LLVM's loop vectorizer proves the
+rows independent and computes ``LANES`` envs per instruction (the same loop over a
+``(N, 11)`` array, or over rows of runtime length, stays scalar: the vectorizer
+gives up on the runtime alias checks). Scalar loops only copy between the caller's
+``(N, k)`` arrays and ``W``. A short last group is padded with copies of its last
+env, so every env, N = 1 included, runs the same vector instructions and results
+do not depend on N. The sines and cosines use a branch-free Cody-Waite reduction
+and fdlibm's polynomials (:func:`_sincos`) since libm calls do not vectorize.
 """
 
 from __future__ import annotations
@@ -24,9 +36,92 @@ from numba import njit, prange
 _PARALLEL_MIN_BATCH = 256
 """Below this batch size, thread start-up costs more than it saves."""
 
+LANES = 4
+"""Envs per SIMD group (4 float64 = one 256-bit register)."""
+
+_BLOCK = 64
+"""Envs per parallel task (a multiple of ``LANES``); its scratch stays in L1/L2."""
+
 _FASTMATH = {"contract", "reassoc", "arcp", "nsz"}
 """Fused multiply-add and reassociation (~20% faster, differences ~1e-16 relative); the
 NaN/inf flags stay off so non-finite values still propagate and can be detected."""
+
+_EXACT = {"contract"}
+"""For the argument reduction of :func:`_sincos`: reassociation would fold its
+three-part subtraction into one and lose the digits the split keeps."""
+
+# -- vectorizable elementary functions ---------------------------------------
+
+# pi/2 in three parts (fdlibm's pio2_1, pio2_1t's split): k * _PIO2_1 is exact for |k| < 2**20.
+_PIO2_1 = 1.57079632673412561417e00
+_PIO2_2 = 6.07710050650619224932e-11
+_PIO2_3 = 2.02226624871116645580e-21
+_SINCOS_LIMIT = 1.0e5
+"""Beyond this |angle| (rad) the reduction loses digits; such lanes are redone with libm."""
+# fdlibm __kernel_sin / __kernel_cos coefficients on [-pi/4, pi/4]
+_S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04
+_S4, _S5, _S6 = 2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10
+_C1, _C2, _C3 = 4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05
+_C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11
+# fdlibm atan coefficients on |t| <= 7/16
+_AT0, _AT1, _AT2 = (
+    3.33333333333329318027e-01,
+    -1.99999999998764832476e-01,
+    1.42857142725034663711e-01,
+)
+_AT3, _AT4, _AT5 = (
+    -1.11111104054623557880e-01,
+    9.09088713343650656196e-02,
+    -7.69187620504482999495e-02,
+)
+_AT6, _AT7, _AT8 = (
+    6.66107313738753120669e-02,
+    -5.83357013379057348645e-02,
+    4.97687799461593236017e-02,
+)
+_AT9, _AT10 = -3.65315727442169155270e-02, 1.62858201153657823623e-02
+
+
+@njit(cache=True, error_model="numpy", fastmath=_EXACT)
+def _sincos(x):
+    """(sin x, cos x) to ~1 ulp for finite |x| <= ``_SINCOS_LIMIT`` (NaN gives NaN; the
+    kernel hands larger angles, inf included, to libm), without branches or calls.
+
+    Hand-written because libm's sin/cos are opaque calls that keep the loop scalar;
+    selects instead of branches let LLVM vectorize it. Not inlined at numba level, so
+    its instructions keep their own (non-reassociating) fast-math flags."""
+    k = math.floor(x * 0.63661977236758134308 + 0.5)
+    r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
+    z = r * r
+    sn = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
+    cs = 1.0 - 0.5 * z + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6)))))
+    quadrant = k - 4.0 * math.floor(0.25 * k)
+    odd = quadrant == 1.0 or quadrant == 3.0
+    s = cs if odd else sn
+    c = sn if odd else cs
+    s = -s if quadrant >= 2.0 else s
+    c = -c if (quadrant == 1.0 or quadrant == 2.0) else c
+    return s, c
+
+
+@njit(cache=True, error_model="numpy", fastmath=_EXACT)
+def _atan2_nonneg(y, x):
+    """atan2(y, x) for y >= 0, x >= 0 (not both 0) to ~1 ulp, branch-free (see :func:`_sincos`)."""
+    u = min(x, y) / max(x, y)
+    high = u > 0.41421356237309504880  # tan(pi/8): reduce by atan(u) = pi/4 + atan((u-1)/(u+1))
+    t = (u - 1.0) / (u + 1.0) if high else u
+    z = t * t
+    w = z * z
+    s1 = z * (_AT0 + w * (_AT2 + w * (_AT4 + w * (_AT6 + w * (_AT8 + w * _AT10)))))
+    s2 = w * (_AT1 + w * (_AT3 + w * (_AT5 + w * (_AT7 + w * _AT9))))
+    a = t - t * (s1 + s2)
+    a = 0.78539816339744830962 + a if high else a
+    a = 1.57079632679489661923 - a if y > x else a
+    # min/max drop a NaN; adding 0 * (x + y) brings it back (and is exact otherwise)
+    return a + 0.0 * (x + y)
+
+
+# -- the equations -------------------------------------------------------------
 
 
 @njit(inline="always", cache=True, error_model="numpy", fastmath=_FASTMATH)
@@ -42,45 +137,33 @@ def _cmg_terms(s, c, r, h, cd, sd):
 
 
 @njit(inline="always", cache=True, error_model="numpy", fastmath=_FASTMATH)
-def _derivative(q0, q1, q2, q3, w1, w2, w3, g, inertia, inertia_inv):
+def _body_momentum(w1, w2, w3, hx, hy, hz, J):
+    """I omega + h, with ``J`` the inertia matrix as a row-major 9-tuple."""
+    return (
+        J[0] * w1 + J[1] * w2 + J[2] * w3 + hx,
+        J[3] * w1 + J[4] * w2 + J[5] * w3 + hy,
+        J[6] * w1 + J[7] * w2 + J[8] * w3 + hz,
+    )
+
+
+@njit(inline="always", cache=True, error_model="numpy", fastmath=_FASTMATH)
+def _derivative(q0, q1, q2, q3, w1, w2, w3, g, J, Jinv):
     """(q_dot, omega_dot) from Eqs. (12) and (14), given the CMG terms ``g``."""
     hx, hy, hz, tx, ty, tz = g
     # Eq. (14): I omega_dot = -omega x (I omega + h) - C sigma_dot
-    lx = inertia[0, 0] * w1 + inertia[0, 1] * w2 + inertia[0, 2] * w3 + hx
-    ly = inertia[1, 0] * w1 + inertia[1, 1] * w2 + inertia[1, 2] * w3 + hy
-    lz = inertia[2, 0] * w1 + inertia[2, 1] * w2 + inertia[2, 2] * w3 + hz
+    lx, ly, lz = _body_momentum(w1, w2, w3, hx, hy, hz, J)
     bx = -(w2 * lz - w3 * ly) - tx
     by = -(w3 * lx - w1 * lz) - ty
     bz = -(w1 * ly - w2 * lx) - tz
-    dw1 = inertia_inv[0, 0] * bx + inertia_inv[0, 1] * by + inertia_inv[0, 2] * bz
-    dw2 = inertia_inv[1, 0] * bx + inertia_inv[1, 1] * by + inertia_inv[1, 2] * bz
-    dw3 = inertia_inv[2, 0] * bx + inertia_inv[2, 1] * by + inertia_inv[2, 2] * bz
+    dw1 = Jinv[0] * bx + Jinv[1] * by + Jinv[2] * bz
+    dw2 = Jinv[3] * bx + Jinv[4] * by + Jinv[5] * bz
+    dw3 = Jinv[6] * bx + Jinv[7] * by + Jinv[8] * bz
     # Eq. (12): q_dot = 0.5 H(q)^T omega
     dq0 = 0.5 * (-q1 * w1 - q2 * w2 - q3 * w3)
     dq1 = 0.5 * (q0 * w1 - q3 * w2 + q2 * w3)
     dq2 = 0.5 * (q3 * w1 + q0 * w2 - q1 * w3)
     dq3 = 0.5 * (-q2 * w1 + q1 * w2 + q0 * w3)
     return dq0, dq1, dq2, dq3, dw1, dw2, dw3
-
-
-@njit(inline="always", cache=True, error_model="numpy", fastmath=_FASTMATH)
-def _sincos(x):
-    """sin and cos of a gimbal's rotation over half a substep.
-
-    Usually a small angle (|x| <= 0.25 rad at the defaults), where a degree-11/12 Taylor
-    polynomial is exact to ~1e-16 and far cheaper than two libm calls."""
-    if abs(x) > 0.3:
-        return math.sin(x), math.cos(x)
-    x2 = x * x
-    sn = x * (
-        1.0
-        - x2 / 6.0 * (1.0 - x2 / 20.0 * (1.0 - x2 / 42.0 * (1.0 - x2 / 72.0 * (1.0 - x2 / 110.0))))
-    )
-    cs = 1.0 - x2 / 2.0 * (
-        1.0
-        - x2 / 12.0 * (1.0 - x2 / 30.0 * (1.0 - x2 / 56.0 * (1.0 - x2 / 90.0 * (1.0 - x2 / 132.0))))
-    )
-    return sn, cs
 
 
 @njit(inline="always", cache=True, error_model="numpy", fastmath=_FASTMATH)
@@ -92,58 +175,6 @@ def _rotate(s, c, sp, cp):
         (c[0] * cp[0] - s[0] * sp[0], c[1] * cp[1] - s[1] * sp[1],
          c[2] * cp[2] - s[2] * sp[2], c[3] * cp[3] - s[3] * sp[3]),
     )  # fmt: skip
-
-
-@njit(inline="always", cache=True, error_model="numpy", fastmath=_FASTMATH)
-def _derived(q0, q1, q2, q3, w1, w2, w3, s, c, t0, t1, t2, t3, inertia, h, cd, sd):
-    """Error quaternion, error angle, singularity measure, CMG and total momentum."""
-    # unit Jacobian Cn = C / h, rows x, y, z
-    ax = (-cd * c[0], s[1], cd * c[2], -s[3])
-    ay = (-s[0], -cd * c[1], s[2], cd * c[3])
-    az = (sd * c[0], sd * c[1], sd * c[2], sd * c[3])
-    a00 = ax[0] * ax[0] + ax[1] * ax[1] + ax[2] * ax[2] + ax[3] * ax[3]
-    a11 = ay[0] * ay[0] + ay[1] * ay[1] + ay[2] * ay[2] + ay[3] * ay[3]
-    a22 = az[0] * az[0] + az[1] * az[1] + az[2] * az[2] + az[3] * az[3]
-    a01 = ax[0] * ay[0] + ax[1] * ay[1] + ax[2] * ay[2] + ax[3] * ay[3]
-    a02 = ax[0] * az[0] + ax[1] * az[1] + ax[2] * az[2] + ax[3] * az[3]
-    a12 = ay[0] * az[0] + ay[1] * az[1] + ay[2] * az[2] + ay[3] * az[3]
-    m = (
-        a00 * (a11 * a22 - a12 * a12)
-        - a01 * (a01 * a22 - a12 * a02)
-        + a02 * (a01 * a12 - a11 * a02)
-    )
-    hx = h * (-cd * s[0] - c[1] + cd * s[2] + c[3])
-    hy = h * (c[0] - cd * s[1] - c[2] + cd * s[3])
-    hz = h * sd * (s[0] + s[1] + s[2] + s[3])
-    # conj(q) (x) q_target, scalar part made >= 0
-    e0 = q0 * t0 + q1 * t1 + q2 * t2 + q3 * t3
-    e1 = q0 * t1 - q1 * t0 - q2 * t3 + q3 * t2
-    e2 = q0 * t2 + q1 * t3 - q2 * t0 - q3 * t1
-    e3 = q0 * t3 - q1 * t2 + q2 * t1 - q3 * t0
-    if e0 < 0.0:
-        e0, e1, e2, e3 = -e0, -e1, -e2, -e3
-    # 2 atan2(|v|, s) stays accurate near zero error, where acos loses digits
-    angle = 2.0 * math.atan2(math.sqrt(e1 * e1 + e2 * e2 + e3 * e3), e0)
-    lx = inertia[0, 0] * w1 + inertia[0, 1] * w2 + inertia[0, 2] * w3 + hx
-    ly = inertia[1, 0] * w1 + inertia[1, 1] * w2 + inertia[1, 2] * w3 + hy
-    lz = inertia[2, 0] * w1 + inertia[2, 1] * w2 + inertia[2, 2] * w3 + hz
-    # R^T l with R = dcm(q), Eq. (2)
-    hix = (
-        (q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3) * lx
-        + 2 * (q1 * q2 - q0 * q3) * ly
-        + 2 * (q1 * q3 + q0 * q2) * lz
-    )
-    hiy = (
-        2 * (q1 * q2 + q0 * q3) * lx
-        + (q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3) * ly
-        + 2 * (q2 * q3 - q0 * q1) * lz
-    )
-    hiz = (
-        2 * (q1 * q3 - q0 * q2) * lx
-        + 2 * (q2 * q3 + q0 * q1) * ly
-        + (q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3) * lz
-    )
-    return e0, e1, e2, e3, angle, m, hx, hy, hz, hix, hiy, hiz
 
 
 # Column layout of the packed state ``x`` and of the kernel output ``y``.
@@ -163,144 +194,262 @@ REWARD = 31
 OUT_SIZE = 32
 OBS_SIZE = 18
 
-# Layout of the float parameter vector ``p`` (built by ``cmg_gym.env.EnvParams``).
+# Layout of the float parameter vector ``p`` (built by ``cmg_gym.config.SlewConfig``).
 P_DT, P_MAX_RATE, P_H, P_DELTA, P_HORIZON, P_OMEGA_BOUND = 0, 1, 2, 3, 4, 5
 P_W_ATT, P_W_SING, P_M_SAFE, P_W_EFFORT, P_W_RATE, P_RATE_SCALE = 6, 7, 8, 9, 10, 11
 P_COS_DELTA, P_SIN_DELTA = 12, 13
 PARAM_SIZE = 14
 
+# Rows of the scratch array W[group, row, lane]: inputs, then what the kernel computes.
+_W_Q, _W_OMEGA, _W_SIGMA, _W_ACTION, _W_TARGET = 0, 4, 7, 11, 15  # q, omega, sigma, a, q_target
+_W_SIN, _W_COS, _W_RATE, _W_SIN_PHI, _W_COS_PHI = 19, 23, 27, 31, 35  # phi: half-substep angle
+_W_OUT = 39  # ERR_Q .. REWARD of ``y`` (21 rows), in y's order
+_W_ROWS = _W_OUT + OUT_SIZE - ERR_Q.start
+
 
 @njit(inline="always", cache=True, error_model="numpy", fastmath=_FASTMATH)
-def _finish(i, y, obs, t, a, p, d, s, c):
-    """Store derived quantities, the reward terms and the observation of env ``i``."""
-    for k in range(12):
-        y[i, STATE_SIZE + k] = d[k]
-    angle, m = d[4], d[5]
-    w1, w2, w3 = y[i, 4], y[i, 5], y[i, 6]
-    # Reward terms (documented in CMGSlewEnv): each <= 0
-    r_att = -p[P_W_ATT] * angle / math.pi
-    r_sing = -p[P_W_SING] * max(0.0, 1.0 - m / p[P_M_SAFE])
-    r_eff = -p[P_W_EFFORT] * 0.25 * (a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3])
-    r_rate = -p[P_W_RATE] * math.sqrt(w1 * w1 + w2 * w2 + w3 * w3) / p[P_RATE_SCALE]
-    y[i, 27], y[i, 28], y[i, 29], y[i, 30] = r_att, r_sing, r_eff, r_rate
-    y[i, REWARD] = r_att + r_sing + r_eff + r_rate
-    for k in range(4):
-        obs[i, k] = d[k]
-    bound = p[P_OMEGA_BOUND]
-    obs[i, 4] = min(max(w1, -bound), bound)
-    obs[i, 5] = min(max(w2, -bound), bound)
-    obs[i, 6] = min(max(w3, -bound), bound)
-    for j in range(4):
-        obs[i, 7 + j] = s[j]
-        obs[i, 11 + j] = c[j]
-    obs[i, 15] = m
-    horizon = p[P_HORIZON]
-    tc = min(max(t, 0.0), horizon)
-    obs[i, 16] = tc
-    obs[i, 17] = horizon - tc
+def _prepare(W, g, hh, max_rate):
+    """Rates from the clipped actions, sin/cos of the gimbal angles and of the half-substep
+    rotation, for the lanes of group ``g`` (a vectorized loop)."""
+    for j in range(LANES):
+        for k in range(4):
+            a = min(max(W[g, _W_ACTION + k, j], -1.0), 1.0)
+            W[g, _W_ACTION + k, j] = a
+            r = a * max_rate
+            W[g, _W_RATE + k, j] = r
+            s, c = _sincos(W[g, _W_SIGMA + k, j])
+            W[g, _W_SIN + k, j] = s
+            W[g, _W_COS + k, j] = c
+            s, c = _sincos(hh * r)
+            W[g, _W_SIN_PHI + k, j] = s
+            W[g, _W_COS_PHI + k, j] = c
 
 
-@njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
-def _step_one(i, x, actions, q_target, time, substeps, inertia, inertia_inv, p, y, obs):
-    """One env's control interval; a separate function so the batch loop stays a plain parfor."""
-    dt, h = p[P_DT], p[P_H]
-    cd, sd = p[P_COS_DELTA], p[P_SIN_DELTA]
-    hs = dt / substeps
+@njit(cache=True, error_model="numpy")
+def _prepare_fixup(W, g, hh):
+    """Redo with libm the sin/cos of angles too large for :func:`_sincos`'s reduction
+    (a scalar loop, run only for groups that hold such an angle)."""
+    for j in range(LANES):
+        for k in range(4):
+            x = W[g, _W_SIGMA + k, j]
+            if abs(x) > _SINCOS_LIMIT:
+                W[g, _W_SIN + k, j], W[g, _W_COS + k, j] = math.sin(x), math.cos(x)
+            x = hh * W[g, _W_RATE + k, j]
+            if abs(x) > _SINCOS_LIMIT:
+                W[g, _W_SIN_PHI + k, j], W[g, _W_COS_PHI + k, j] = math.sin(x), math.cos(x)
+
+
+@njit(inline="always", cache=True, error_model="numpy", fastmath=_FASTMATH)
+def _substep(W, g, hs, h, cd, sd, J, Jinv):
+    """One RK4 substep for the lanes of group ``g``, in place (a vectorized loop)."""
     hh = 0.5 * hs
-    # Tuples, not small arrays: a heap allocation per env would cost more than the step.
-    a = (
-        min(max(actions[i, 0], -1.0), 1.0), min(max(actions[i, 1], -1.0), 1.0),
-        min(max(actions[i, 2], -1.0), 1.0), min(max(actions[i, 3], -1.0), 1.0),
-    )  # fmt: skip
-    mr = p[P_MAX_RATE]
-    r = (a[0] * mr, a[1] * mr, a[2] * mr, a[3] * mr)
-    s = (math.sin(x[i, 7]), math.sin(x[i, 8]), math.sin(x[i, 9]), math.sin(x[i, 10]))
-    c = (math.cos(x[i, 7]), math.cos(x[i, 8]), math.cos(x[i, 9]), math.cos(x[i, 10]))
-    s0, c0 = _sincos(hh * r[0])
-    s1, c1 = _sincos(hh * r[1])
-    s2, c2 = _sincos(hh * r[2])
-    s3, c3 = _sincos(hh * r[3])
-    sp, cp = (s0, s1, s2, s3), (c0, c1, c2, c3)
-    q0, q1, q2, q3 = x[i, 0], x[i, 1], x[i, 2], x[i, 3]
-    w1, w2, w3 = x[i, 4], x[i, 5], x[i, 6]
-    # The gimbal terms at a substep's end serve as the next substep's start, and the two
-    # mid-point stages share theirs: two evaluations per substep instead of four.
-    g0 = _cmg_terms(s, c, r, h, cd, sd)
-    for _ in range(substeps):
+    k6 = hs / 6.0
+    for j in range(LANES):
+        q0, q1, q2, q3 = W[g, 0, j], W[g, 1, j], W[g, 2, j], W[g, 3, j]
+        w1, w2, w3 = W[g, 4, j], W[g, 5, j], W[g, 6, j]
+        s = (W[g, _W_SIN, j], W[g, _W_SIN + 1, j], W[g, _W_SIN + 2, j], W[g, _W_SIN + 3, j])
+        c = (W[g, _W_COS, j], W[g, _W_COS + 1, j], W[g, _W_COS + 2, j], W[g, _W_COS + 3, j])
+        r = (W[g, _W_RATE, j], W[g, _W_RATE + 1, j], W[g, _W_RATE + 2, j], W[g, _W_RATE + 3, j])
+        sp = (
+            W[g, _W_SIN_PHI, j], W[g, _W_SIN_PHI + 1, j],
+            W[g, _W_SIN_PHI + 2, j], W[g, _W_SIN_PHI + 3, j],
+        )  # fmt: skip
+        cp = (
+            W[g, _W_COS_PHI, j], W[g, _W_COS_PHI + 1, j],
+            W[g, _W_COS_PHI + 2, j], W[g, _W_COS_PHI + 3, j],
+        )  # fmt: skip
+        # The two mid-point stages share their gimbal terms (the angles are exact).
         sm, cm = _rotate(s, c, sp, cp)
         sf, cf = _rotate(sm, cm, sp, cp)
+        g0 = _cmg_terms(s, c, r, h, cd, sd)
         gm = _cmg_terms(sm, cm, r, h, cd, sd)
         gf = _cmg_terms(sf, cf, r, h, cd, sd)
-        a0, a1, a2, a3, a4, a5, a6 = _derivative(
-            q0, q1, q2, q3, w1, w2, w3, g0, inertia, inertia_inv
-        )
+        a0, a1, a2, a3, a4, a5, a6 = _derivative(q0, q1, q2, q3, w1, w2, w3, g0, J, Jinv)
         b0, b1, b2, b3, b4, b5, b6 = _derivative(
             q0 + hh * a0, q1 + hh * a1, q2 + hh * a2, q3 + hh * a3,
-            w1 + hh * a4, w2 + hh * a5, w3 + hh * a6, gm, inertia, inertia_inv,
+            w1 + hh * a4, w2 + hh * a5, w3 + hh * a6, gm, J, Jinv,
         )  # fmt: skip
         c0, c1, c2, c3, c4, c5, c6 = _derivative(
             q0 + hh * b0, q1 + hh * b1, q2 + hh * b2, q3 + hh * b3,
-            w1 + hh * b4, w2 + hh * b5, w3 + hh * b6, gm, inertia, inertia_inv,
+            w1 + hh * b4, w2 + hh * b5, w3 + hh * b6, gm, J, Jinv,
         )  # fmt: skip
         d0, d1, d2, d3, d4, d5, d6 = _derivative(
             q0 + hs * c0, q1 + hs * c1, q2 + hs * c2, q3 + hs * c3,
-            w1 + hs * c4, w2 + hs * c5, w3 + hs * c6, gf, inertia, inertia_inv,
+            w1 + hs * c4, w2 + hs * c5, w3 + hs * c6, gf, J, Jinv,
         )  # fmt: skip
-        k = hs / 6.0
-        q0 += k * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
-        q1 += k * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
-        q2 += k * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
-        q3 += k * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
-        w1 += k * (a4 + 2.0 * b4 + 2.0 * c4 + d4)
-        w2 += k * (a5 + 2.0 * b5 + 2.0 * c5 + d5)
-        w3 += k * (a6 + 2.0 * b6 + 2.0 * c6 + d6)
+        q0 += k6 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
+        q1 += k6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
+        q2 += k6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
+        q3 += k6 * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
         norm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
-        q0 /= norm
-        q1 /= norm
-        q2 /= norm
-        q3 /= norm
-        s, c, g0 = sf, cf, gf
-    y[i, 0], y[i, 1], y[i, 2], y[i, 3] = q0, q1, q2, q3
-    y[i, 4], y[i, 5], y[i, 6] = w1, w2, w3
-    for j in range(4):
-        y[i, 7 + j] = x[i, 7 + j] + r[j] * dt
-        y[i, 23 + j] = r[j]
-    d = _derived(
-        q0, q1, q2, q3, w1, w2, w3, s, c,
-        q_target[i, 0], q_target[i, 1], q_target[i, 2], q_target[i, 3], inertia, h, cd, sd,
-    )  # fmt: skip
-    _finish(i, y, obs, time[i], a, p, d, s, c)
+        W[g, 0, j] = q0 / norm
+        W[g, 1, j] = q1 / norm
+        W[g, 2, j] = q2 / norm
+        W[g, 3, j] = q3 / norm
+        W[g, 4, j] = w1 + k6 * (a4 + 2.0 * b4 + 2.0 * c4 + d4)
+        W[g, 5, j] = w2 + k6 * (a5 + 2.0 * b5 + 2.0 * c5 + d5)
+        W[g, 6, j] = w3 + k6 * (a6 + 2.0 * b6 + 2.0 * c6 + d6)
+        for k in range(4):
+            W[g, _W_SIN + k, j] = sf[k]
+            W[g, _W_COS + k, j] = cf[k]
 
 
-def _step_impl(x, actions, q_target, time, substeps, inertia, inertia_inv, p):
-    n = x.shape[0]
-    y = np.empty((n, OUT_SIZE))
-    obs = np.empty((n, OBS_SIZE), dtype=np.float32)
-    for i in prange(n):
-        _step_one(i, x, actions, q_target, time, substeps, inertia, inertia_inv, p, y, obs)
-    return y, obs
-
-
-def _measure_impl(x, q_target, time, inertia, p):
-    n = x.shape[0]
-    y = np.empty((n, OUT_SIZE))
-    obs = np.empty((n, OBS_SIZE), dtype=np.float32)
-    h = p[P_H]
-    cd, sd = p[P_COS_DELTA], p[P_SIN_DELTA]
-    zero = (0.0, 0.0, 0.0, 0.0)
-    for i in prange(n):
-        s = (math.sin(x[i, 7]), math.sin(x[i, 8]), math.sin(x[i, 9]), math.sin(x[i, 10]))
-        c = (math.cos(x[i, 7]), math.cos(x[i, 8]), math.cos(x[i, 9]), math.cos(x[i, 10]))
-        for k in range(STATE_SIZE):
-            y[i, k] = x[i, k]
-        for j in range(4):
-            y[i, 23 + j] = 0.0
-        d = _derived(
-            x[i, 0], x[i, 1], x[i, 2], x[i, 3], x[i, 4], x[i, 5], x[i, 6], s, c,
-            q_target[i, 0], q_target[i, 1], q_target[i, 2], q_target[i, 3], inertia, h, cd, sd,
+@njit(inline="always", cache=True, error_model="numpy", fastmath=_FASTMATH)
+def _derived(W, g, p, J):
+    """Error quaternion and angle, singularity measure, CMG and total momentum, reward
+    terms, into the output rows of group ``g`` (a vectorized loop)."""
+    h, cd, sd = p[P_H], p[P_COS_DELTA], p[P_SIN_DELTA]
+    w_att, w_sing, m_safe = p[P_W_ATT], p[P_W_SING], p[P_M_SAFE]
+    w_eff, w_rate, rate_scale = p[P_W_EFFORT], p[P_W_RATE], p[P_RATE_SCALE]
+    o = _W_OUT - ERR_Q.start  # row of y's column k is o + k
+    for j in range(LANES):
+        q0, q1, q2, q3 = W[g, 0, j], W[g, 1, j], W[g, 2, j], W[g, 3, j]
+        w1, w2, w3 = W[g, 4, j], W[g, 5, j], W[g, 6, j]
+        t0, t1 = W[g, _W_TARGET, j], W[g, _W_TARGET + 1, j]
+        t2, t3 = W[g, _W_TARGET + 2, j], W[g, _W_TARGET + 3, j]
+        s = (W[g, _W_SIN, j], W[g, _W_SIN + 1, j], W[g, _W_SIN + 2, j], W[g, _W_SIN + 3, j])
+        c = (W[g, _W_COS, j], W[g, _W_COS + 1, j], W[g, _W_COS + 2, j], W[g, _W_COS + 3, j])
+        # unit Jacobian Cn = C / h, rows x, y, z; m = det(Cn Cn^T)
+        ax = (-cd * c[0], s[1], cd * c[2], -s[3])
+        ay = (-s[0], -cd * c[1], s[2], cd * c[3])
+        az = (sd * c[0], sd * c[1], sd * c[2], sd * c[3])
+        a00 = ax[0] * ax[0] + ax[1] * ax[1] + ax[2] * ax[2] + ax[3] * ax[3]
+        a11 = ay[0] * ay[0] + ay[1] * ay[1] + ay[2] * ay[2] + ay[3] * ay[3]
+        a22 = az[0] * az[0] + az[1] * az[1] + az[2] * az[2] + az[3] * az[3]
+        a01 = ax[0] * ay[0] + ax[1] * ay[1] + ax[2] * ay[2] + ax[3] * ay[3]
+        a02 = ax[0] * az[0] + ax[1] * az[1] + ax[2] * az[2] + ax[3] * az[3]
+        a12 = ay[0] * az[0] + ay[1] * az[1] + ay[2] * az[2] + ay[3] * az[3]
+        m = (
+            a00 * (a11 * a22 - a12 * a12)
+            - a01 * (a01 * a22 - a12 * a02)
+            + a02 * (a01 * a12 - a11 * a02)
+        )
+        hx = h * (-cd * s[0] - c[1] + cd * s[2] + c[3])
+        hy = h * (c[0] - cd * s[1] - c[2] + cd * s[3])
+        hz = h * sd * (s[0] + s[1] + s[2] + s[3])
+        # conj(q) (x) q_target, scalar part made >= 0
+        e0 = q0 * t0 + q1 * t1 + q2 * t2 + q3 * t3
+        e1 = q0 * t1 - q1 * t0 - q2 * t3 + q3 * t2
+        e2 = q0 * t2 + q1 * t3 - q2 * t0 - q3 * t1
+        e3 = q0 * t3 - q1 * t2 + q2 * t1 - q3 * t0
+        sign = -1.0 if e0 < 0.0 else 1.0
+        e0, e1, e2, e3 = sign * e0, sign * e1, sign * e2, sign * e3
+        # 2 atan2(|v|, s) stays accurate near zero error, where acos loses digits
+        angle = 2.0 * _atan2_nonneg(math.sqrt(e1 * e1 + e2 * e2 + e3 * e3), e0)
+        lx, ly, lz = _body_momentum(w1, w2, w3, hx, hy, hz, J)
+        # R^T l with R = dcm(q), Eq. (2)
+        hix = (
+            (q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3) * lx
+            + 2 * (q1 * q2 - q0 * q3) * ly
+            + 2 * (q1 * q3 + q0 * q2) * lz
+        )
+        hiy = (
+            2 * (q1 * q2 + q0 * q3) * lx
+            + (q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3) * ly
+            + 2 * (q2 * q3 - q0 * q1) * lz
+        )
+        hiz = (
+            2 * (q1 * q3 - q0 * q2) * lx
+            + 2 * (q2 * q3 + q0 * q1) * ly
+            + (q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3) * lz
+        )
+        a = (
+            W[g, _W_ACTION, j], W[g, _W_ACTION + 1, j],
+            W[g, _W_ACTION + 2, j], W[g, _W_ACTION + 3, j],
         )  # fmt: skip
-        _finish(i, y, obs, time[i], zero, p, d, s, c)
-    return y, obs
+        # Reward terms (documented in CMGSlewEnv): each <= 0
+        r_att = -w_att * angle / math.pi
+        r_sing = -w_sing * max(0.0, 1.0 - m / m_safe)
+        r_eff = -w_eff * 0.25 * (a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3])
+        r_rate = -w_rate * math.sqrt(w1 * w1 + w2 * w2 + w3 * w3) / rate_scale
+        out = (e0, e1, e2, e3, angle, m, hx, hy, hz, hix, hiy, hiz)
+        for k in range(12):
+            W[g, o + ERR_Q.start + k, j] = out[k]
+        for k in range(4):
+            W[g, o + RATES.start + k, j] = W[g, _W_RATE + k, j]
+        W[g, o + REWARD_TERMS.start, j] = r_att
+        W[g, o + REWARD_TERMS.start + 1, j] = r_sing
+        W[g, o + REWARD_TERMS.start + 2, j] = r_eff
+        W[g, o + REWARD_TERMS.start + 3, j] = r_rate
+        W[g, o + REWARD, j] = r_att + r_sing + r_eff + r_rate
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+def _block(lo, hi, x, actions, q_target, time, substeps, inertia, inertia_inv, p, x_out, y, obs):
+    """Envs ``lo:hi`` of :func:`step`: copy in, compute in SIMD groups, copy out.
+    Returns the number of non-finite action entries seen (counting padded lanes)."""
+    ngroups = (hi - lo + LANES - 1) // LANES
+    W = np.empty((ngroups, _W_ROWS, LANES))
+    dt, h, cd, sd = p[P_DT], p[P_H], p[P_COS_DELTA], p[P_SIN_DELTA]
+    hs = dt / max(substeps, 1)
+    J = (
+        inertia[0, 0], inertia[0, 1], inertia[0, 2],
+        inertia[1, 0], inertia[1, 1], inertia[1, 2],
+        inertia[2, 0], inertia[2, 1], inertia[2, 2],
+    )  # fmt: skip
+    Jinv = (
+        inertia_inv[0, 0], inertia_inv[0, 1], inertia_inv[0, 2],
+        inertia_inv[1, 0], inertia_inv[1, 1], inertia_inv[1, 2],
+        inertia_inv[2, 0], inertia_inv[2, 1], inertia_inv[2, 2],
+    )  # fmt: skip
+    big_rate = 0.5 * hs * p[P_MAX_RATE] > _SINCOS_LIMIT
+    nonfinite = 0
+    for g in range(ngroups):
+        # Copy in (scalar); a short last group repeats its last env.
+        large = big_rate  # an angle too large for _sincos's reduction
+        for j in range(LANES):
+            i = min(lo + g * LANES + j, hi - 1)
+            for k in range(STATE_SIZE):
+                W[g, k, j] = x[i, k]
+            for k in range(4):
+                W[g, _W_ACTION + k, j] = actions[i, k]
+                W[g, _W_TARGET + k, j] = q_target[i, k]
+                large |= abs(x[i, 7 + k]) > _SINCOS_LIMIT
+                nonfinite += not math.isfinite(actions[i, k])
+        _prepare(W, g, 0.5 * hs, p[P_MAX_RATE])
+        if large:
+            _prepare_fixup(W, g, 0.5 * hs)
+        for _ in range(substeps):
+            _substep(W, g, hs, h, cd, sd, J, Jinv)
+        _derived(W, g, p, J)
+    # Copy out (scalar).
+    bound, horizon = p[P_OMEGA_BOUND], p[P_HORIZON]
+    o = _W_OUT - ERR_Q.start
+    for i in range(lo, hi):
+        g, j = (i - lo) // LANES, (i - lo) % LANES
+        for k in range(7):
+            y[i, k] = x_out[i, k] = W[g, k, j]
+        for k in range(4):
+            sigma = x[i, 7 + k] + W[g, _W_RATE + k, j] * dt if substeps > 0 else x[i, 7 + k]
+            y[i, 7 + k] = x_out[i, 7 + k] = sigma
+        for k in range(ERR_Q.start, OUT_SIZE):
+            y[i, k] = W[g, o + k, j]
+        for k in range(4):
+            obs[i, k] = W[g, _W_OUT + k, j]
+            obs[i, 7 + k] = W[g, _W_SIN + k, j]
+            obs[i, 11 + k] = W[g, _W_COS + k, j]
+        for k in range(3):
+            obs[i, 4 + k] = min(max(W[g, 4 + k, j], -bound), bound)
+        obs[i, 15] = W[g, o + MEASURE, j]
+        tc = min(max(time[i], 0.0), horizon)
+        obs[i, 16] = tc
+        obs[i, 17] = horizon - tc
+    return nonfinite
+
+
+def _step_impl(x, actions, q_target, time, substeps, inertia, inertia_inv, p, x_out, y, obs):
+    # Outputs are arguments: arrays allocated by numpy cost less to hand back than
+    # arrays allocated here (~0.4 us each to box), which matters at batch size 1.
+    n = x.shape[0]
+    nblocks = (n + _BLOCK - 1) // _BLOCK
+    nonfinite = 0
+    for b in prange(nblocks):
+        lo = b * _BLOCK
+        hi = min(n, lo + _BLOCK)
+        nonfinite += _block(
+            lo, hi, x, actions, q_target, time, substeps, inertia, inertia_inv, p, x_out, y, obs
+        )
+    return nonfinite
 
 
 def _compiled(fn, parallel: bool):
@@ -313,8 +462,27 @@ def _compiled(fn, parallel: bool):
 
 _step_serial = _compiled(_step_impl, parallel=False)
 _step_parallel = _compiled(_step_impl, parallel=True)
-_measure_serial = _compiled(_measure_impl, parallel=False)
-_measure_parallel = _compiled(_measure_impl, parallel=True)
+
+
+def _batch_size(
+    x: np.ndarray, actions: np.ndarray | None, q_target: np.ndarray, time: np.ndarray
+) -> int:
+    """N, or ``ValueError`` on mismatched shapes (the compiled loops do not bounds-check)."""
+    n = x.shape[0]
+    if (
+        x.shape != (n, STATE_SIZE)
+        or q_target.shape != (n, 4)
+        or time.shape != (n,)
+        or (actions is not None and actions.shape != (n, 4))
+    ):
+        got = ", ".join(
+            f"{name} {None if a is None else a.shape}"
+            for name, a in (("x", x), ("actions", actions), ("q_target", q_target), ("time", time))
+        )
+        raise ValueError(
+            f"kernel: expected x (N, 11), actions (N, 4), q_target (N, 4), time (N,); got {got}"
+        )
+    return n
 
 
 def step(
@@ -326,20 +494,44 @@ def step(
     inertia: np.ndarray,
     inertia_inv: np.ndarray,
     p: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
+    out: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Advance packed states ``x = [q, omega, sigma]`` ``(N, 11)`` by one control interval.
 
-    ``actions`` ``(N, 4)`` are normalized gimbal rates, clipped to [-1, 1] and scaled
-    by the max gimbal rate, held over ``p[P_DT]``: RK4 in ``substeps`` steps, the
-    quaternion renormalized after each. ``time`` ``(N,)`` is the time at the end of
-    the interval (for the observation). ``x`` is not modified.
+    ``actions`` ``(N, 4)`` (float32 or float64) are normalized gimbal rates, clipped to
+    [-1, 1] and scaled by the max gimbal rate, held over ``p[P_DT]``: RK4 in
+    ``substeps`` steps, the quaternion renormalized after each. ``time`` ``(N,)`` is
+    the time at the end of the interval (for the observation). ``x`` is not modified.
 
-    Returns ``y`` ``(N, 32)``: the new state in columns 0:11, then the derived
-    quantities, the applied rates and the reward terms (column constants above),
-    and the float32 observation ``(N, 18)`` of :class:`cmg_gym.env.CMGSlewEnv`.
+    Returns ``(x_new, y, obs)``: the new packed state ``(N, 11)`` (written into ``out``
+    if given, an array other than ``x``: the envs alternate two buffers), ``y``
+    ``(N, 32)`` with the new state in columns 0:11, then the derived quantities, the
+    applied rates and the reward terms (column constants above), and the float32
+    observation ``(N, 18)`` of :class:`cmg_gym.env.CMGSlewEnv`.
+
+    Raises ``ValueError`` on mismatched shapes, ``substeps < 1`` or a NaN/inf action;
+    the finiteness check happens inside the compiled call (cheaper than a numpy pass),
+    so ``out`` may have been written, but ``x`` never is.
     """
-    fn = _step_parallel if x.shape[0] >= _PARALLEL_MIN_BATCH else _step_serial
-    return fn(x, actions, q_target, time, substeps, inertia, inertia_inv, p)
+    if substeps < 1:
+        raise ValueError(f"substeps: must be >= 1, got {substeps}")
+    n = _batch_size(x, actions, q_target, time)
+    if out is None:
+        out = np.empty((n, STATE_SIZE))
+    elif out.shape != (n, STATE_SIZE) or out is x:
+        raise ValueError(f"kernel: out must be a new ({n}, {STATE_SIZE}) array")
+    y = np.empty((n, OUT_SIZE))
+    obs = np.empty((n, OBS_SIZE), dtype=np.float32)
+    fn = _step_parallel if n >= _PARALLEL_MIN_BATCH else _step_serial
+    if fn(x, actions, q_target, time, substeps, inertia, inertia_inv, p, out, y, obs):
+        bad = np.flatnonzero(~np.all(np.isfinite(actions), axis=1))
+        if n == 1:
+            raise ValueError(f"action: must be finite, got {actions[0].tolist()}")
+        raise ValueError(
+            f"action: must be finite; {len(bad)} of {n} rows hold NaN/inf, e.g. row "
+            f"{bad[0]}: {actions[bad[0]].tolist()}"
+        )
+    return out, y, obs
 
 
 def measure(
@@ -349,5 +541,11 @@ def measure(
     rates): error quaternion ``conj(q) (x) q_target`` (scalar part >= 0), attitude error
     angle (rad), normalized singularity measure, CMG momentum (body axes), total
     inertial momentum (Eq. 2), and the reward terms of that state at zero action."""
-    fn = _measure_parallel if x.shape[0] >= _PARALLEL_MIN_BATCH else _measure_serial
-    return fn(x, q_target, time, inertia, p)
+    n = _batch_size(x, None, q_target, time)
+    y = np.empty((n, OUT_SIZE))
+    obs = np.empty((n, OBS_SIZE), dtype=np.float32)
+    fn = _step_parallel if n >= _PARALLEL_MIN_BATCH else _step_serial
+    # float32 zeros: the same compiled specialization as the usual float32 actions
+    zeros = np.zeros((n, 4), dtype=np.float32)
+    fn(x, zeros, q_target, time, 0, inertia, inertia, p, np.empty_like(x), y, obs)
+    return y, obs

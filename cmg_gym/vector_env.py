@@ -17,7 +17,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from cmg_gym import kernel as K
-from cmg_gym.config import SlewConfig, check_actions, pack_state
+from cmg_gym.config import SlewConfig, check_actions, pack_states
 from cmg_gym.params import CMGCluster, Spacecraft
 
 
@@ -81,6 +81,7 @@ class CMGSlewVectorEnv(VectorEnv):
         n = self.num_envs
         self._rngs: list[np.random.Generator] | None = None
         self._x = np.zeros((n, K.STATE_SIZE))
+        self._x_spare = np.zeros((n, K.STATE_SIZE))  # the kernel writes new states here
         self._qt = np.zeros((n, 4))
         self._steps = np.zeros(n, dtype=np.int64)
         self._autoreset = np.zeros(n, dtype=bool)
@@ -135,13 +136,12 @@ class CMGSlewVectorEnv(VectorEnv):
     def _reset_envs(self, idx: np.ndarray, options: dict[str, Any] | None = None) -> None:
         """Draw new episodes for sub-envs ``idx``; validates everything before writing."""
         assert self._rngs is not None
-        rows, targets = [], []
-        for i in idx:
-            ic = self.config.initial_condition(self._rngs[i], self._options_for(options, int(i)))
-            rows.append(pack_state(ic))
-            targets.append(np.asarray(ic.target_quaternion, dtype=np.float64))
-        x = np.array(rows)
-        qt = np.array(targets)
+        x, qt = pack_states(
+            [
+                self.config.initial_condition(self._rngs[i], self._options_for(options, int(i)))
+                for i in idx
+            ]
+        )
         y, obs = K.measure(x, qt, np.zeros(len(idx)), self._inertia, self._p)
         self._x[idx], self._qt[idx], self._steps[idx] = x, qt, 0
         # Copy on write: earlier observations and infos handed out are views of these.
@@ -176,9 +176,10 @@ class CMGSlewVectorEnv(VectorEnv):
         cfg = self.config
         steps = self._steps + 1
         time = steps * cfg.dt
-        y, obs = K.step(
-            self._x, a, self._qt, time, cfg.substeps, self._inertia, self._inertia_inv, self._p
-        )
+        x_new, y, obs = K.step(
+            self._x, a, self._qt, time, cfg.substeps, self._inertia, self._inertia_inv, self._p,
+            self._x_spare,
+        )  # fmt: skip
         rewards = y[:, K.REWARD].copy()
         if cfg.terminate_on_singularity is not None:
             terminated = y[:, K.MEASURE] < cfg.terminate_on_singularity
@@ -200,7 +201,9 @@ class CMGSlewVectorEnv(VectorEnv):
             terminated = terminated & keep
             truncated = truncated & keep
             done = done & keep
-        self._x = np.ascontiguousarray(y[:, : K.STATE_SIZE])
+        # Two state buffers in turn (neither is handed out); envs restarting below get
+        # their new state from _reset_envs.
+        self._x_spare, self._x = self._x, x_new
         self._y, self._obs, self._steps = y, obs, steps
         infos = self._infos(y, steps, done)
         if restart is not None and restart.any():

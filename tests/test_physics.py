@@ -137,7 +137,7 @@ def test_kernel_step_matches_adaptive_solver_on_numpy_equations() -> None:
     actions = np.array([0.3, -0.7, 0.1, 0.9])
     rates = actions * CLUSTER.max_gimbal_rate
     x = np.concatenate([q0, w0, sigma0])[None, :]
-    y, obs = K.step(
+    _, y, obs = K.step(
         x, actions[None], q0[None], np.array([cfg.dt]), cfg.substeps,
         inertia, cfg.spacecraft.inertia_inv, cfg.kernel_params,
     )  # fmt: skip
@@ -176,7 +176,7 @@ def _run(actions: np.ndarray, dt: float, substeps: int) -> tuple[np.ndarray, flo
     h0 = y[0, K.TOTAL_H].copy()
     drift = norm_err = 0.0
     for k, a in enumerate(actions):
-        y, _ = K.step(
+        _, y, _ = K.step(
             x, a[None], qt, np.array([(k + 1) * dt]), substeps, sc.inertia, sc.inertia_inv,
             cfg.kernel_params,
         )  # fmt: skip
