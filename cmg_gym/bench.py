@@ -71,6 +71,23 @@ def vector_env_rate(make: Callable[[], Any], num_envs: int, steps: int, repeats:
     return rate
 
 
+def _thread_info() -> dict[str, Any]:
+    """numba's thread count and layer: the batched figures from N = 256 up depend on them."""
+    import numba
+
+    try:
+        layer = numba.threading_layer()
+    except ValueError:  # no parallel kernel has run yet
+        layer = None
+    from cmg_gym.kernel import _PARALLEL_MIN_BATCH
+
+    return {
+        "numba_threads": numba.get_num_threads(),
+        "threading_layer": layer,
+        "threaded_from_num_envs": _PARALLEL_MIN_BATCH,
+    }
+
+
 def run_benchmarks(quick: bool = False, progress: bool = True) -> dict[str, Any]:
     """Measure every figure; returns the JSON-ready result dict."""
     from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
@@ -107,6 +124,7 @@ def run_benchmarks(quick: bool = False, progress: bool = True) -> dict[str, Any]
         rates[name] = task()
 
     result: dict[str, Any] = {
+        "threads": _thread_info(),
         "single_env": {
             "cmg_steps_per_s": rates["cmg_single"],
             "pendulum_steps_per_s": rates["pendulum"],
@@ -135,6 +153,13 @@ def run_benchmarks(quick: bool = False, progress: bool = True) -> dict[str, Any]
     return result
 
 
+def _threads_label(result: dict[str, Any]) -> str:
+    t = result.get("threads") or {}
+    layer = t.get("threading_layer")
+    where = t.get("threaded_from_num_envs", "?")
+    return f"{t.get('numba_threads', '?')}{f' ({layer})' if layer else ''} from N = {where}"
+
+
 def format_report(result: dict[str, Any]) -> str:
     """The human summary printed by ``cmg-gym bench``."""
     s = result["single_env"]
@@ -144,7 +169,8 @@ def format_report(result: dict[str, Any]) -> str:
         f"  Pendulum-v1  {s['pendulum_steps_per_s']:>12,.0f} steps/s",
         f"  ratio        {s['ratio']:>12.2f}x   (target >= {SINGLE_TARGET:.1f}x: "
         f"{'met' if s['ratio'] >= SINGLE_TARGET else 'NOT met'})",
-        "batched env (make_vec) vs Gymnasium's CartPoleVectorEnv, env-steps/s",
+        "batched env (make_vec) vs Gymnasium's CartPoleVectorEnv, env-steps/s "
+        f"(kernel threads: {_threads_label(result)})",
         f"  {'N':>5} {'CMGSlew-v0':>14} {'CartPole':>14} {'ratio':>7}",
     ]
     for b in result["batched_env"]:

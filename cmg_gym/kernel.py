@@ -5,7 +5,7 @@ simulates (controllers, benchmarks). It integrates Eq. (14) for the body rate an
 Eq. (12) for the quaternion with the gimbal rates held constant, so the gimbal
 angles are exact (linear in time) and only ``(q, omega)`` is integrated.
 
-Why hand-written scalar code instead of the numpy functions in ``physics``: at
+Why hand-written code instead of the numpy functions in ``physics``: at
 batch size 1 numpy's per-call overhead (~1 us per ufunc) is a hundred times the
 arithmetic of a 4-CMG step, and the single env must keep up with Pendulum-v1.
 The formulas are the same as in ``physics`` (the tests compare the two); the
@@ -52,9 +52,10 @@ three-part subtraction into one and lose the digits the split keeps."""
 
 # -- vectorizable elementary functions ---------------------------------------
 
-# pi/2 in three parts (fdlibm's pio2_1, pio2_1t's split): k * _PIO2_1 is exact for |k| < 2**20.
+# pi/2 in three 33-bit parts (fdlibm's pio2_1, pio2_2, pio2_3): k * part is exact for
+# |k| < 2**20, so the reduction x - k pi/2 keeps ~99 bits of pi/2 (Cody-Waite).
 _PIO2_1 = 1.57079632673412561417e00
-_PIO2_2 = 6.07710050650619224932e-11
+_PIO2_2 = 6.07710050630396597660e-11
 _PIO2_3 = 2.02226624871116645580e-21
 _SINCOS_LIMIT = 1.0e5
 """Beyond this |angle| (rad) the reduction loses digits; such lanes are redone with libm."""

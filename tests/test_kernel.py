@@ -32,8 +32,8 @@ def test_sincos_matches_numpy_to_an_ulp_or_two() -> None:
         ]
     )
     sc = _sincos_many(x)
-    assert np.max(np.abs(sc[:, 0] - np.sin(x))) <= 3e-16
-    assert np.max(np.abs(sc[:, 1] - np.cos(x))) <= 3e-16
+    assert np.max(np.abs(sc[:, 0] - np.sin(x))) <= 2.3e-16
+    assert np.max(np.abs(sc[:, 1] - np.cos(x))) <= 2.3e-16
     # small angles keep their relative accuracy (sin x ~ x)
     tiny = np.logspace(-300, -3, 200) * rng.choice([-1, 1], 200)
     sct = _sincos_many(tiny)
