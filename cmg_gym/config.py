@@ -172,13 +172,18 @@ def pack_states(ics: list[InitialCondition]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def check_actions(actions: Any, shape: tuple[int, ...]) -> np.ndarray:
-    """Actions of the given shape as float32 or float64 (the kernel takes both; others are
-    converted to float64); ``ValueError`` on a wrong shape. NaN/inf are rejected by
+    """Actions of the given shape as a contiguous, writable float32 or float64 array (the
+    kernel's compiled variants; anything else is copied into one, so an odd input never
+    costs a fresh compilation); ``ValueError`` on a wrong shape. NaN/inf are rejected by
     :func:`cmg_gym.kernel.step`, before any env state changes."""
     a = np.asarray(actions)
-    if a.dtype != np.float32 and a.dtype != np.float64:
+    if (
+        (a.dtype != np.float32 and a.dtype != np.float64)
+        or not a.flags.c_contiguous
+        or not a.flags.writeable
+    ):
         try:
-            a = np.asarray(a, dtype=np.float64)
+            a = np.array(a, dtype=np.float32 if a.dtype == np.float32 else np.float64)
         except (TypeError, ValueError) as exc:
             raise ValueError(f"action: expected numbers, got {actions!r}") from exc
     if a.shape != shape:

@@ -160,12 +160,34 @@ def test_bad_actions_raise_and_leave_state_untouched() -> None:
         np.array([np.inf, 0, 0, 0]),
         np.zeros(3),
         np.zeros((1, 4)),
+        ["a", 0, 0, 0],
     ):
         with pytest.raises(ValueError, match="action"):
             env.step(bad)
     _, _, _, _, after = env.step(np.zeros(4, dtype=np.float32))
     assert after["time"] == pytest.approx(before["time"] + env.unwrapped.dt)
     np.testing.assert_allclose(after["gimbal_angles"], before["gimbal_angles"])
+
+
+def test_any_numeric_action_layout_steps_like_a_float_array() -> None:
+    """Lists, ints, read-only broadcasts and strided views give the same step as the
+    equivalent float64 array."""
+    ref = np.array([0.5, -0.25, 0.0, 1.0])
+    variants = (
+        ref.tolist(),
+        np.broadcast_to(ref, (4,)),  # read-only
+        np.stack([ref, ref], axis=1)[:, 0],  # strided view
+    )
+    env = gym.make("CMGSlew-v0")
+    env.reset(seed=0)
+    expected = env.step(ref)[0]
+    for action in variants:
+        env.reset(seed=0)
+        np.testing.assert_array_equal(env.step(action)[0], expected)
+    env.reset(seed=0)
+    expected = env.step(np.array([1.0, 0.0, -1.0, 0.0]))[0]
+    env.reset(seed=0)
+    np.testing.assert_array_equal(env.step(np.array([1, 0, -1, 0]))[0], expected)
 
 
 def test_bad_constructor_arguments_name_the_argument() -> None:
