@@ -161,6 +161,22 @@ class SlewConfig:
         return InitialCondition(**values)
 
 
+class ConfigProperties:
+    """The read-only properties both env shells derive from their ``config``."""
+
+    config: SlewConfig
+
+    @property
+    def dt(self) -> float:
+        """Control interval (s)."""
+        return self.config.dt
+
+    @property
+    def max_gimbal_rate(self) -> float:
+        """Gimbal rate (rad/s) that an action of 1 commands."""
+        return self.config.cluster.max_gimbal_rate
+
+
 def pack_states(ics: list[InitialCondition]) -> tuple[np.ndarray, np.ndarray]:
     """The kernel's packed states ``[q, omega, sigma]`` ``(k, 11)`` and target quaternions
     ``(k, 4)`` of initial conditions, quaternions renormalized (one code path for both

@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from cmg_gym import kernel as K
-from cmg_gym.config import SlewConfig, check_actions, pack_states
+from cmg_gym.config import ConfigProperties, SlewConfig, check_actions, pack_states
 from cmg_gym.params import CMGCluster, Spacecraft
 
 
@@ -30,7 +30,7 @@ def info_from_row(row: np.ndarray, time: float) -> dict[str, Any]:
     }
 
 
-class CMGSlewEnv(gym.Env):
+class CMGSlewEnv(ConfigProperties, gym.Env):
     r"""Rest-to-rest attitude slews of a rigid spacecraft steered by a 4-CMG pyramid.
 
     ## Description
@@ -202,16 +202,6 @@ class CMGSlewEnv(gym.Env):
         self._steps = 0
         self._row: np.ndarray | None = None
         self._renderer = None
-
-    @property
-    def dt(self) -> float:
-        """Control interval (s)."""
-        return self.config.dt
-
-    @property
-    def max_gimbal_rate(self) -> float:
-        """Gimbal rate (rad/s) that an action of 1 commands."""
-        return self.config.cluster.max_gimbal_rate
 
     @property
     def target_quaternion(self) -> np.ndarray:

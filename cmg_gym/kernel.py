@@ -34,7 +34,8 @@ import numpy as np
 from numba import njit, prange
 
 _PARALLEL_MIN_BATCH = 256
-"""Below this batch size, thread start-up costs more than it saves."""
+"""From this batch size the kernel threads over blocks. Threads start to pay near 128 envs
+on 2 cores; 256 keeps small batches clear of the stalls threads suffer on busy cores."""
 
 LANES = 4
 """Envs per SIMD group (4 float64 = one 256-bit register)."""
@@ -47,8 +48,8 @@ _FASTMATH = {"contract", "reassoc", "arcp", "nsz"}
 NaN/inf flags stay off so non-finite values still propagate and can be detected."""
 
 _EXACT = {"contract"}
-"""For the argument reduction of :func:`_sincos`: reassociation would fold its
-three-part subtraction into one and lose the digits the split keeps."""
+"""For :func:`_sincos` and :func:`_atan2_nonneg`: reassociation would let LLVM fold the
+three-part subtraction of the reduction into one, losing the digits the split keeps."""
 
 # -- vectorizable elementary functions ---------------------------------------
 

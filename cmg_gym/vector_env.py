@@ -17,11 +17,11 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from cmg_gym import kernel as K
-from cmg_gym.config import SlewConfig, check_actions, pack_states
+from cmg_gym.config import ConfigProperties, SlewConfig, check_actions, pack_states
 from cmg_gym.params import CMGCluster, Spacecraft
 
 
-class CMGSlewVectorEnv(VectorEnv):
+class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
     """``num_envs`` CMGSlew-v0 spacecraft stepped together; see :class:`cmg_gym.env.CMGSlewEnv`.
 
     Takes the same keyword arguments as the single env, plus ``num_envs`` and
@@ -88,16 +88,6 @@ class CMGSlewVectorEnv(VectorEnv):
         self._y = np.zeros((n, K.OUT_SIZE))
         self._obs = np.zeros((n, K.OBS_SIZE), dtype=np.float32)
         self._started = False
-
-    @property
-    def dt(self) -> float:
-        """Control interval (s)."""
-        return self.config.dt
-
-    @property
-    def max_gimbal_rate(self) -> float:
-        """Gimbal rate (rad/s) that an action of 1 commands."""
-        return self.config.cluster.max_gimbal_rate
 
     @property
     def target_quaternion(self) -> np.ndarray:
