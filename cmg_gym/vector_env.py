@@ -126,6 +126,8 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
     def _reset_envs(self, idx: np.ndarray, options: dict[str, Any] | None = None) -> None:
         """Draw new episodes for sub-envs ``idx``; validates everything before writing."""
         assert self._rngs is not None
+        if len(idx) == 0:  # e.g. an all-False reset_mask
+            return
         x, qt = pack_states(
             [
                 self.config.initial_condition(self._rngs[i], self._options_for(options, int(i)))

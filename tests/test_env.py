@@ -335,3 +335,23 @@ def test_vector_env_infos_are_not_rewritten_by_later_steps() -> None:
         venv.step(np.full((2, 4), 0.7, dtype=np.float32))
     np.testing.assert_array_equal(obs0, keep_obs)
     np.testing.assert_array_equal(info0["quaternion"], keep_q)
+
+
+def test_vector_env_reset_mask_resets_only_the_masked_envs() -> None:
+    venv = gym.make_vec("CMGSlew-v0", num_envs=4, scenario="paper_yaw_offset")
+    obs0, _ = venv.reset(seed=0)
+    for _ in range(3):
+        obs, _, _, _, info = venv.step(np.full((4, 4), 0.3, dtype=np.float32))
+    mask = np.array([False, True, False, True])
+    obs2, info2 = venv.reset(options={"reset_mask": mask})
+    np.testing.assert_array_equal(obs2[~mask], obs[~mask])
+    np.testing.assert_array_equal(info2["time"], [1.5, 0.0, 1.5, 0.0])
+    np.testing.assert_array_equal(info2["gimbal_angles"][mask], 0.0)
+    # an all-False mask changes nothing; a mask of the wrong shape is refused
+    obs3, _ = venv.reset(options={"reset_mask": np.zeros(4, dtype=bool)})
+    np.testing.assert_array_equal(obs3, obs2)
+    with pytest.raises(ValueError, match="reset_mask"):
+        venv.reset(options={"reset_mask": np.ones(3, dtype=bool)})
+    # stepping on continues from the kept states
+    obs4, _, _, _, info4 = venv.step(np.zeros((4, 4), dtype=np.float32))
+    np.testing.assert_array_equal(info4["time"], [2.0, 0.5, 2.0, 0.5])
