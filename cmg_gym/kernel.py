@@ -43,13 +43,10 @@ LANES = 4
 _BLOCK = 64
 """Envs per parallel task (a multiple of ``LANES``); its scratch stays in L1/L2."""
 
-_FASTMATH = {"contract", "reassoc", "arcp", "nsz"}
-"""Fused multiply-add and reassociation (~20% faster, differences ~1e-16 relative); the
-NaN/inf flags stay off so non-finite values still propagate and can be detected."""
-
-_EXACT = {"contract"}
-"""For :func:`_sincos` and :func:`_atan2_nonneg`: reassociation would let LLVM fold the
-three-part subtraction of the reduction into one, losing the digits the split keeps."""
+# No fast-math flags: with FMA contraction or reassociation allowed, LLVM's choices depend on
+# what it inlined where, so the serial and threaded variants, or a fresh compilation and a
+# cached one, differed in the last bit (seen in testing). Without them every build gives
+# the same bits, and a seed reproduces an episode across processes; it costs ~15% here.
 
 # -- vectorizable elementary functions ---------------------------------------
 
@@ -84,14 +81,13 @@ _AT6, _AT7, _AT8 = (
 _AT9, _AT10 = -3.65315727442169155270e-02, 1.62858201153657823623e-02
 
 
-@njit(cache=True, error_model="numpy", fastmath=_EXACT)
+@njit(cache=True, error_model="numpy")
 def _sincos(x):
     """(sin x, cos x) to ~1 ulp for finite |x| <= ``_SINCOS_LIMIT`` (NaN gives NaN; the
     kernel hands larger angles, inf included, to libm), without branches or calls.
 
     Hand-written because libm's sin/cos are opaque calls that keep the loop scalar;
-    selects instead of branches let LLVM vectorize it. Not inlined at numba level, so
-    its instructions keep their own (non-reassociating) fast-math flags."""
+    selects instead of branches let LLVM vectorize it (after inlining it)."""
     k = math.floor(x * 0.63661977236758134308 + 0.5)
     r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
     z = r * r
@@ -106,7 +102,7 @@ def _sincos(x):
     return s, c
 
 
-@njit(cache=True, error_model="numpy", fastmath=_EXACT)
+@njit(cache=True, error_model="numpy")
 def _atan2_nonneg(y, x):
     """atan2(y, x) for y >= 0, x >= 0 (not both 0) to ~1 ulp, branch-free (see :func:`_sincos`)."""
     u = min(x, y) / max(x, y)
@@ -126,7 +122,7 @@ def _atan2_nonneg(y, x):
 # -- the equations -------------------------------------------------------------
 
 
-@njit(inline="always", cache=True, error_model="numpy", fastmath=_FASTMATH)
+@njit(inline="always", cache=True, error_model="numpy")
 def _cmg_terms(s, c, r, h, cd, sd):
     """CMG momentum h(sigma) (Eq. 3) and momentum rate C sigma_dot (Eq. 4) from sin/cos."""
     hx = h * (-cd * s[0] - c[1] + cd * s[2] + c[3])
@@ -138,7 +134,7 @@ def _cmg_terms(s, c, r, h, cd, sd):
     return hx, hy, hz, tx, ty, tz
 
 
-@njit(inline="always", cache=True, error_model="numpy", fastmath=_FASTMATH)
+@njit(inline="always", cache=True, error_model="numpy")
 def _body_momentum(w1, w2, w3, hx, hy, hz, J):
     """I omega + h, with ``J`` the inertia matrix as a row-major 9-tuple."""
     return (
@@ -148,7 +144,7 @@ def _body_momentum(w1, w2, w3, hx, hy, hz, J):
     )
 
 
-@njit(inline="always", cache=True, error_model="numpy", fastmath=_FASTMATH)
+@njit(inline="always", cache=True, error_model="numpy")
 def _derivative(q0, q1, q2, q3, w1, w2, w3, g, J, Jinv):
     """(q_dot, omega_dot) from Eqs. (12) and (14), given the CMG terms ``g``."""
     hx, hy, hz, tx, ty, tz = g
@@ -168,7 +164,7 @@ def _derivative(q0, q1, q2, q3, w1, w2, w3, g, J, Jinv):
     return dq0, dq1, dq2, dq3, dw1, dw2, dw3
 
 
-@njit(inline="always", cache=True, error_model="numpy", fastmath=_FASTMATH)
+@njit(inline="always", cache=True, error_model="numpy")
 def _rotate(s, c, sp, cp):
     """sin/cos of (sigma + phi) from those of sigma and phi, for the four gimbals."""
     return (
@@ -209,7 +205,7 @@ _W_OUT = 39  # ERR_Q .. REWARD of ``y`` (21 rows), in y's order
 _W_ROWS = _W_OUT + OUT_SIZE - ERR_Q.start
 
 
-@njit(inline="always", cache=True, error_model="numpy", fastmath=_FASTMATH)
+@njit(inline="always", cache=True, error_model="numpy")
 def _prepare(W, g, hh, max_rate):
     """Rates from the clipped actions, sin/cos of the gimbal angles and of the half-substep
     rotation, for the lanes of group ``g`` (a vectorized loop)."""
@@ -241,7 +237,7 @@ def _prepare_fixup(W, g, hh):
                 W[g, _W_SIN_PHI + k, j], W[g, _W_COS_PHI + k, j] = math.sin(x), math.cos(x)
 
 
-@njit(inline="always", cache=True, error_model="numpy", fastmath=_FASTMATH)
+@njit(inline="always", cache=True, error_model="numpy")
 def _substep(W, g, hs, h, cd, sd, J, Jinv):
     """One RK4 substep for the lanes of group ``g``, in place (a vectorized loop)."""
     hh = 0.5 * hs
@@ -283,11 +279,12 @@ def _substep(W, g, hs, h, cd, sd, J, Jinv):
         q1 += k6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
         q2 += k6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
         q3 += k6 * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
-        norm = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
-        W[g, 0, j] = q0 / norm
-        W[g, 1, j] = q1 / norm
-        W[g, 2, j] = q2 / norm
-        W[g, 3, j] = q3 / norm
+        # one division, four products (written out: without fast-math LLVM keeps 4 divisions)
+        inv_norm = 1.0 / math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+        W[g, 0, j] = q0 * inv_norm
+        W[g, 1, j] = q1 * inv_norm
+        W[g, 2, j] = q2 * inv_norm
+        W[g, 3, j] = q3 * inv_norm
         W[g, 4, j] = w1 + k6 * (a4 + 2.0 * b4 + 2.0 * c4 + d4)
         W[g, 5, j] = w2 + k6 * (a5 + 2.0 * b5 + 2.0 * c5 + d5)
         W[g, 6, j] = w3 + k6 * (a6 + 2.0 * b6 + 2.0 * c6 + d6)
@@ -296,7 +293,7 @@ def _substep(W, g, hs, h, cd, sd, J, Jinv):
             W[g, _W_COS + k, j] = cf[k]
 
 
-@njit(inline="always", cache=True, error_model="numpy", fastmath=_FASTMATH)
+@njit(inline="always", cache=True, error_model="numpy")
 def _derived(W, g, p, J):
     """Error quaternion and angle, singularity measure, CMG and total momentum, reward
     terms, into the output rows of group ``g`` (a vectorized loop)."""
@@ -376,7 +373,7 @@ def _derived(W, g, p, J):
         W[g, o + REWARD, j] = r_att + r_sing + r_eff + r_rate
 
 
-@njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+@njit(cache=True, error_model="numpy")
 def _block(lo, hi, x, actions, q_target, time, substeps, inertia, inertia_inv, p, x_out, y, obs):
     """Envs ``lo:hi`` of :func:`step`: copy in, compute in SIMD groups, copy out.
     Returns the number of non-finite action entries seen (counting padded lanes)."""
@@ -459,7 +456,7 @@ def _compiled(fn, parallel: bool):
     # function's qualified name, so two variants of one function would share a cache file.
     variant = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__, fn.__defaults__)
     variant.__qualname__ = f"{fn.__qualname__}_{'parallel' if parallel else 'serial'}"
-    return njit(cache=True, parallel=parallel, error_model="numpy", fastmath=_FASTMATH)(variant)
+    return njit(cache=True, parallel=parallel, error_model="numpy")(variant)
 
 
 _step_serial = _compiled(_step_impl, parallel=False)

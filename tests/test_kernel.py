@@ -141,3 +141,35 @@ def test_shape_and_argument_errors_name_the_problem() -> None:
         K.step(x, actions, qt, time, 2, SC.inertia, SC.inertia_inv, p, out=x)
     with pytest.raises(ValueError, match=r"x \(4, 10\)"):
         K.measure(x[:, :10], qt, time, SC.inertia, p)
+
+
+_FRESH_BUILD = """
+import sys
+import numpy as np
+sys.path.insert(0, {root!r})
+from tests.test_kernel import _batch, _step
+x, actions, qt, time = _batch(300)
+single = np.array([_step(x[i:i+1], actions[i:i+1], qt[i:i+1], time[i:i+1])[1][0] for i in (0, 299)])
+np.save({out!r}, np.concatenate([_step(x, actions, qt, time)[1], single]))
+"""
+
+
+@pytest.mark.slow
+def test_a_fresh_compilation_gives_the_same_bits(tmp_path) -> None:
+    """numba caches compiled code; a build from scratch (another machine, a cleared cache)
+    must give the same results as the cached one, on the serial and threaded paths."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = str(Path(__file__).resolve().parents[1])
+    out = str(tmp_path / "fresh.npy")
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
+    script = _FRESH_BUILD.format(root=root, out=out)
+    subprocess.run([sys.executable, "-c", script], check=True, env=env, timeout=600)
+    fresh = np.load(out)
+    x, actions, qt, time = _batch(300)
+    single = [_step(x[i : i + 1], actions[i : i + 1], qt[i : i + 1], time[i : i + 1])[1][0]
+              for i in (0, 299)]  # fmt: skip
+    np.testing.assert_array_equal(fresh, np.concatenate([_step(x, actions, qt, time)[1], single]))
