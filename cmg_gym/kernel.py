@@ -28,14 +28,16 @@ and fdlibm's polynomials (:func:`_sincos`) since libm calls do not vectorize.
 from __future__ import annotations
 
 import math
+import time as _time
 import types
 
+import numba
 import numpy as np
 from numba import njit, prange
 
 _PARALLEL_MIN_BATCH = 256
-"""From this batch size the kernel threads over blocks. Threads start to pay near 128 envs
-on 2 cores; 256 keeps small batches clear of the stalls threads suffer on busy cores."""
+"""From this batch size the kernel may thread over blocks (see :class:`_VariantChooser`).
+Threads start to pay near 128 envs on 2 cores; below 256 the gain is not worth timing."""
 
 LANES = 4
 """Envs per SIMD group (4 float64 = one 256-bit register)."""
@@ -463,6 +465,82 @@ _step_serial = _compiled(_step_impl, parallel=False)
 _step_parallel = _compiled(_step_impl, parallel=True)
 
 
+class _VariantChooser:
+    """Picks the serial or the threaded kernel for a batch by their measured speed.
+
+    Threads win on idle cores (~1.9x at 1024 envs on 2 cores) but stall when other work
+    holds a core: OpenMP waits for a descheduled thread, and we measured the threaded
+    kernel 50x slower than the serial one with a busy loop on the other core. The two
+    variants give the same bits (``tests/test_kernel.py``), so the choice is free to
+    follow the clock: the median of each variant's last ``WINDOW`` timings (seconds
+    per env, per power-of-two batch size and substep count) decides. Every
+    ``PROBE_EVERY`` calls or more, a burst of ``PROBE_LENGTH`` calls runs the other
+    variant to notice when the situation turns, as long as probes have taken under
+    ``PROBE_BUDGET`` of the time so far (a stalled probe is expensive). A call is only
+    timed if the call before it used the same variant, so compilation, cache loads
+    and threads waking from sleep are not counted. With one numba thread
+    (``NUMBA_NUM_THREADS=1``) the serial kernel always runs.
+    """
+
+    WINDOW = 7
+    PROBE_EVERY = 512
+    PROBE_LENGTH = 4
+    PROBE_BUDGET = 0.03
+
+    def __init__(self) -> None:
+        # (threaded, n.bit_length(), substeps) -> recent seconds per env
+        self.samples: dict[tuple[bool, int, int], list[float]] = {}
+        self.last: dict[tuple[int, int], bool] = {}  # the variant each key ran last
+        self.calls = self.last_probe = self.probe_left = 0
+        self.total_time = self.probe_time = 0.0
+
+    def _median(self, threaded: bool, key: tuple[int, int]) -> float | None:
+        s = self.samples.get((threaded, *key), [])
+        return sorted(s)[len(s) // 2] if len(s) >= 3 else None
+
+    def choose(self, key: tuple[int, int]) -> tuple[bool, bool]:
+        """(run the threaded variant?, is this a probe?) for a batch of this key."""
+        self.calls += 1
+        threaded, serial = self._median(True, key), self._median(False, key)
+        if threaded is None:  # measure threads first, then the serial kernel
+            return True, False
+        if serial is None:
+            return False, False
+        faster = threaded <= serial
+        if self.probe_left == 0 and (
+            self.calls - self.last_probe >= self.PROBE_EVERY
+            and self.probe_time <= self.PROBE_BUDGET * self.total_time
+        ):
+            self.last_probe, self.probe_left = self.calls, self.PROBE_LENGTH
+        if self.probe_left > 0:
+            self.probe_left -= 1
+            return not faster, True
+        return faster, False
+
+    def record(self, threaded: bool, key: tuple[int, int], per_env: float) -> None:
+        if self.last.get(key) == threaded:
+            s = self.samples.setdefault((threaded, *key), [])
+            s.append(per_env)
+            del s[: -self.WINDOW]
+        self.last[key] = threaded
+
+    def run(self, n: int, args: tuple) -> int:
+        if n < _PARALLEL_MIN_BATCH or numba.get_num_threads() == 1:
+            return _step_serial(*args)
+        key = (n.bit_length(), args[4])
+        threaded, probe = self.choose(key)
+        t0 = _time.perf_counter()
+        nonfinite = (_step_parallel if threaded else _step_serial)(*args)
+        elapsed = _time.perf_counter() - t0
+        self.total_time += elapsed
+        self.probe_time += elapsed if probe else 0.0
+        self.record(threaded, key, elapsed / n)
+        return nonfinite
+
+
+_chooser = _VariantChooser()
+
+
 def _batch_size(
     x: np.ndarray, actions: np.ndarray | None, q_target: np.ndarray, time: np.ndarray
 ) -> int:
@@ -521,8 +599,9 @@ def step(
         raise ValueError(f"kernel: out must be a new ({n}, {STATE_SIZE}) array")
     y = np.empty((n, OUT_SIZE))
     obs = np.empty((n, OBS_SIZE), dtype=np.float32)
-    fn = _step_parallel if n >= _PARALLEL_MIN_BATCH else _step_serial
-    if fn(x, actions, q_target, time, substeps, inertia, inertia_inv, p, out, y, obs):
+    if _chooser.run(
+        n, (x, actions, q_target, time, substeps, inertia, inertia_inv, p, out, y, obs)
+    ):
         bad = np.flatnonzero(~np.all(np.isfinite(actions), axis=1))
         if n == 1:
             raise ValueError(f"action: must be finite, got {actions[0].tolist()}")
@@ -543,8 +622,8 @@ def measure(
     n = _batch_size(x, None, q_target, time)
     y = np.empty((n, OUT_SIZE))
     obs = np.empty((n, OBS_SIZE), dtype=np.float32)
-    fn = _step_parallel if n >= _PARALLEL_MIN_BATCH else _step_serial
-    # float32 zeros: the same compiled specialization as the usual float32 actions
+    # float32 zeros: the same compiled specialization as the usual float32 actions; serial,
+    # since without substeps the call is cheap and would only skew _chooser's timings
     zeros = np.zeros((n, 4), dtype=np.float32)
-    fn(x, zeros, q_target, time, 0, inertia, inertia, p, np.empty_like(x), y, obs)
+    _step_serial(x, zeros, q_target, time, 0, inertia, inertia, p, np.empty_like(x), y, obs)
     return y, obs

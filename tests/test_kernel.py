@@ -173,3 +173,34 @@ def test_a_fresh_compilation_gives_the_same_bits(tmp_path) -> None:
     single = [_step(x[i : i + 1], actions[i : i + 1], qt[i : i + 1], time[i : i + 1])[1][0]
               for i in (0, 299)]  # fmt: skip
     np.testing.assert_array_equal(fresh, np.concatenate([_step(x, actions, qt, time)[1], single]))
+
+
+def _drive(chooser: K._VariantChooser, cost: dict[bool, float], calls: int) -> list[bool]:
+    """Feed the chooser ``calls`` decisions with fixed per-env costs; return its picks."""
+    picks = []
+    key = (11, 2)
+    for _ in range(calls):
+        threaded, probe = chooser.choose(key)
+        chooser.total_time += cost[threaded]
+        chooser.probe_time += cost[threaded] if probe else 0.0
+        chooser.record(threaded, key, cost[threaded])
+        picks.append(threaded)
+    return picks
+
+
+def test_variant_chooser_follows_the_faster_variant_and_probes_the_other() -> None:
+    c = K._VariantChooser()
+    picks = _drive(c, {True: 1.0, False: 2.0}, 2000)
+    # warm-up: threads until three timed calls (the first is not timed), then serial
+    assert picks[:8] == [True] * 4 + [False] * 4
+    steady = picks[8:]
+    assert sum(steady) > 0.99 * len(steady)  # threads, the faster
+    assert not all(steady)  # with probe bursts of the serial kernel
+    # when threads stall, the chooser moves to the serial kernel
+    picks = _drive(c, {True: 50.0, False: 2.0}, 3000)
+    assert sum(picks[-1000:]) < 20
+    # and probes of the stalled variant stay within the time budget
+    assert c.probe_time <= 2 * c.PROBE_BUDGET * c.total_time
+    # when the stall ends, a probe notices and threads come back
+    picks = _drive(c, {True: 1.0, False: 2.0}, 5000)
+    assert sum(picks[-1000:]) >= 1000 - 2 * c.PROBE_LENGTH
