@@ -488,20 +488,17 @@ class _VariantChooser:
     PROBE_BUDGET = 0.03
 
     def __init__(self) -> None:
-        # (threaded, n.bit_length(), substeps) -> recent seconds per env
+        # (threaded, n.bit_length(), substeps) -> recent seconds per env, and their median
         self.samples: dict[tuple[bool, int, int], list[float]] = {}
+        self.medians: dict[tuple[bool, int, int], float] = {}
         self.last: dict[tuple[int, int], bool] = {}  # the variant each key ran last
         self.calls = self.last_probe = self.probe_left = 0
         self.total_time = self.probe_time = 0.0
 
-    def _median(self, threaded: bool, key: tuple[int, int]) -> float | None:
-        s = self.samples.get((threaded, *key), [])
-        return sorted(s)[len(s) // 2] if len(s) >= 3 else None
-
     def choose(self, key: tuple[int, int]) -> tuple[bool, bool]:
         """(run the threaded variant?, is this a probe?) for a batch of this key."""
         self.calls += 1
-        threaded, serial = self._median(True, key), self._median(False, key)
+        threaded, serial = self.medians.get((True, *key)), self.medians.get((False, *key))
         if threaded is None:  # measure threads first, then the serial kernel
             return True, False
         if serial is None:
@@ -519,9 +516,12 @@ class _VariantChooser:
 
     def record(self, threaded: bool, key: tuple[int, int], per_env: float) -> None:
         if self.last.get(key) == threaded:
-            s = self.samples.setdefault((threaded, *key), [])
+            k = (threaded, *key)
+            s = self.samples.setdefault(k, [])
             s.append(per_env)
             del s[: -self.WINDOW]
+            if len(s) >= 3:
+                self.medians[k] = sorted(s)[len(s) // 2]
         self.last[key] = threaded
 
     def run(self, n: int, args: tuple) -> int:
