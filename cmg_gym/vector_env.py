@@ -1,7 +1,8 @@
 """``CMGSlewVectorEnv``: the native batched twin of ``CMGSlew-v0``.
 
-All sub-envs advance in one compiled call of :func:`cmg_gym.kernel.step` (the
-same kernel as the single env), threads over the batch from 256 envs up. Sub-env
+All sub-envs advance in one compiled SIMD call of :func:`cmg_gym.kernel.step` (the
+same kernel as the single env; from 256 envs it threads over the batch when that
+measures faster, with the same results either way). Sub-env
 ``i`` owns a generator seeded with ``seed + i``, so it reproduces
 ``CMGSlewEnv.reset(seed=seed + i)`` followed by its own unseeded resets.
 """
