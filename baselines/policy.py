@@ -13,6 +13,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from cmg_gym.config import observation_array
+
 
 @runtime_checkable
 class Policy(Protocol):
@@ -47,11 +49,9 @@ class BatchedPolicy:
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
-        obs = np.asarray(observation, dtype=np.float64)
+        obs = observation_array(observation, np.float64)
         single = obs.ndim == 1
         batch = obs[None, :] if single else obs
-        if batch.ndim != 2 or batch.shape[1] != 18:
-            raise ValueError(f"observation: expected shape (18,) or (N, 18), got {obs.shape}")
         if not np.all(np.isfinite(batch)):
             raise ValueError("observation: contains NaN or inf")
         n = batch.shape[0]

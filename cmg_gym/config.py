@@ -207,6 +207,15 @@ def check_actions(actions: Any, shape: tuple[int, ...]) -> np.ndarray:
     return a
 
 
+def observation_array(observation: Any, dtype: type) -> np.ndarray:
+    """CMGSlew-v0 observations as an array of ``dtype``, of shape (18,) or (N, 18) (what a
+    policy's ``predict`` takes); ``ValueError`` otherwise."""
+    obs = np.asarray(observation, dtype=dtype)
+    if obs.shape[-1:] != (kernel.OBS_SIZE,) or obs.ndim not in (1, 2):
+        raise ValueError(f"observation: expected shape (18,) or (N, 18), got {obs.shape}")
+    return obs
+
+
 def decode_observation(obs: np.ndarray) -> dict[str, np.ndarray]:
     """Split CMGSlew-v0 observations ``(..., 18)`` into named float64 parts.
 

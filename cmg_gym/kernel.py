@@ -201,7 +201,8 @@ P_COS_DELTA, P_SIN_DELTA = 12, 13
 PARAM_SIZE = 14
 
 # Rows of the scratch array W[group, row, lane]: inputs, then what the kernel computes.
-_W_Q, _W_OMEGA, _W_SIGMA, _W_ACTION, _W_TARGET = 0, 4, 7, 11, 15  # q, omega, sigma, a, q_target
+# Rows 0:11 are x's columns (q, omega, sigma), then the actions and the target quaternion.
+_W_SIGMA, _W_ACTION, _W_TARGET = SIGMA.start, STATE_SIZE, STATE_SIZE + 4
 _W_SIN, _W_COS, _W_RATE, _W_SIN_PHI, _W_COS_PHI = 19, 23, 27, 31, 35  # phi: half-substep angle
 _W_OUT = 39  # ERR_Q .. REWARD of ``y`` (21 rows), in y's order
 _W_ROWS = _W_OUT + OUT_SIZE - ERR_Q.start

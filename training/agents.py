@@ -20,7 +20,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecNormalize
 
 from baselines.policy import Policy
-from cmg_gym.config import SlewConfig
+from cmg_gym.config import SlewConfig, observation_array
 from training.residual import ResidualPolicy, make_base_policy
 
 ALGOS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3}
@@ -45,9 +45,7 @@ class SB3Policy:
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
-        obs = np.asarray(observation, dtype=np.float32)
-        if obs.shape[-1:] != (18,) or obs.ndim not in (1, 2):
-            raise ValueError(f"observation: expected shape (18,) or (N, 18), got {obs.shape}")
+        obs = observation_array(observation, np.float32)
         if self.normalization is not None:
             obs = self.normalization.normalize_obs(obs).astype(np.float32)
         action, state = self.model.predict(
