@@ -196,7 +196,7 @@ def format_report(result: dict[str, Any]) -> str:
 
 
 def _main(args: argparse.Namespace) -> int:
-    from cmg_gym.cli import write_json
+    from cmg_gym.io import write_json
 
     result = run_benchmarks(quick=args.quick, progress=not args.no_progress)
     print(format_report(result))

@@ -10,14 +10,10 @@ and a subcommand whose optional extra is missing fails with a one-line hint.
 from __future__ import annotations
 
 import argparse
-import json
-import math
-import os
 import sys
-import tempfile
 from importlib.metadata import entry_points
-from pathlib import Path
-from typing import Any
+
+from cmg_gym.io import write_json  # noqa: F401  (re-exported: cmg_gym.cli.write_json)
 
 EXTRA_HINTS = {
     "stable_baselines3": "train",
@@ -37,43 +33,6 @@ def missing_extra_hint(exc: ModuleNotFoundError) -> str | None:
     return (
         f"this needs the '{extra}' extra: pip install 'cmg-gym[{extra}]' (missing module {root!r})"
     )
-
-
-def _jsonable(value: Any) -> Any:
-    import numpy as np
-
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        return _jsonable(value.item())
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
-def write_json(path: str | os.PathLike[str], data: dict[str, Any]) -> Path:
-    """Write ``data`` as JSON atomically (temp file + rename), so an interrupted
-    write never leaves a truncated file in place of an earlier result."""
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    try:
-        # mkstemp creates the file 0600; give the result the usual umask-based mode.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.fchmod(fd, 0o666 & ~umask)
-        with os.fdopen(fd, "w") as fh:
-            json.dump(_jsonable(data), fh, indent=2, allow_nan=False)
-            fh.write("\n")
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return target
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,35 +1,67 @@
-"""Everything both env shells share: the validated configuration, reset-option
-handling, action checks and the mapping from kernel output to ``info``."""
+"""What both env shells share before and around a step: the validated configuration
+(:class:`SlewConfig`, with the kernel's parameters), reset-option and seed checks,
+action checks, and reading observations. The step outcome (rewards, episode ends,
+``info``) is :mod:`cmg_gym.transition`."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from cmg_gym import kernel
-from cmg_gym.params import CMGCluster, Integrator, Spacecraft, unit_quaternion
+from cmg_gym import layout as L
+from cmg_gym.params import CMGCluster, Integrator, Spacecraft, real_array, real_number
 from cmg_gym.scenarios import InitialCondition, ScenarioSettings, get_scenario
 
 OBS_LOW = np.array([-1.0] * 4 + [-1.0] * 3 + [-1.0] * 8 + [0.0] + [0.0, 0.0], dtype=np.float32)
-"""Observation lower bounds before the time and rate entries are filled in."""
+"""Observation lower bounds before the rate entries are filled in."""
 
 RESET_OPTION_KEYS = ("quaternion", "omega", "gimbal_angles", "target_quaternion")
+_OPTION_SIZES = {"quaternion": 4, "omega": 3, "gimbal_angles": 4, "target_quaternion": 4}
+
+MAX_GIMBAL_TURN_PER_SUBSTEP = 2.0 * math.pi
+"""Largest gimbal-angle change (rad) in one RK4 substep that the config accepts. The CMG
+torque turns with the gimbal angle, sampled at three stage points per substep; beyond a
+full turn per substep RK4 aliases the gimbal motion altogether (measured: NaN within a
+few steps from about 50 rad). Accuracy needs far less: README, "Integration accuracy"."""
+
+MAX_BODY_TURN_PER_SUBSTEP = 2.0
+"""Largest (bound on the body rate) x substep (rad) accepted, the bound being
+:meth:`SlewConfig.max_body_rate` (it overestimates reachable rates about twofold). The
+gyroscopic term of Eq. (14) oscillates at up to ``|omega|``, and explicit RK4 turns
+unstable near 2.8 rad per step on such a mode (measured: NaN from a bound of about 8 rad,
+finite at 3.4 rad)."""
 
 
-def _positive(name: str, value: float, allow_zero: bool = False) -> float:
-    if not isinstance(value, (int, float, np.floating, np.integer)) or not math.isfinite(value):
-        raise ValueError(f"{name}: must be a finite number, got {value!r}")
-    if value < 0 or (value == 0 and not allow_zero):
-        raise ValueError(f"{name}: must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
-    return float(value)
+def _positive(name: str, value: object, allow_zero: bool = False, unit: str = "") -> float:
+    v = real_number(value, name)
+    if v < 0 or (v == 0 and not allow_zero):
+        raise ValueError(f"{name}: must be {'>= 0' if allow_zero else '> 0'}{unit}, got {value!r}")
+    return v
+
+
+def check_seed(seed: object, name: str = "seed") -> int | None:
+    """``None`` or an integer >= 0 (what Gymnasium's seeding takes), else ``ValueError``."""
+    if seed is None:
+        return None
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"{name}: must be None or an integer >= 0, got {seed!r}")
+    return int(seed)
 
 
 @dataclass(frozen=True, eq=False)
 class SlewConfig:
-    """The constructor arguments of CMGSlew-v0, validated (see :class:`cmg_gym.env.CMGSlewEnv`)."""
+    """The constructor arguments of CMGSlew-v0, validated (see :class:`cmg_gym.env.CMGSlewEnv`).
+
+    Every argument is checked here, with an error naming it as the user wrote it and
+    the value in the user's units, before an env exists; so are the combinations the
+    integrator cannot follow (:data:`MAX_GIMBAL_TURN_PER_SUBSTEP`,
+    :data:`MAX_BODY_TURN_PER_SUBSTEP`), which would otherwise turn into NaN later.
+    """
 
     scenario: str = "paper"
     spacecraft: Spacecraft = field(default_factory=Spacecraft)
@@ -53,6 +85,8 @@ class SlewConfig:
     omega_bound: float = 1.0
 
     def __post_init__(self) -> None:
+        if not isinstance(self.scenario, str):
+            raise ValueError(f"scenario: expected a scenario name (str), got {self.scenario!r}")
         get_scenario(self.scenario)
         if not isinstance(self.spacecraft, Spacecraft):
             raise ValueError(f"spacecraft: expected a Spacecraft, got {type(self.spacecraft)}")
@@ -61,8 +95,13 @@ class SlewConfig:
         integ = Integrator(self.dt, self.substeps)
         object.__setattr__(self, "dt", integ.dt)
         object.__setattr__(self, "substeps", integ.substeps)
-        for name in ("horizon", "singularity_threshold", "body_rate_scale", "omega_bound"):
-            object.__setattr__(self, name, _positive(name, getattr(self, name)))
+        for name, unit in (
+            ("horizon", " s"),
+            ("singularity_threshold", ""),
+            ("body_rate_scale", " rad/s"),
+            ("omega_bound", " rad/s"),
+        ):
+            object.__setattr__(self, name, _positive(name, getattr(self, name), unit=unit))
         for name in (
             "attitude_weight",
             "singularity_weight",
@@ -74,43 +113,58 @@ class SlewConfig:
         ):
             object.__setattr__(self, name, _positive(name, getattr(self, name), allow_zero=True))
         if self.horizon < self.dt:
-            raise ValueError(f"horizon: must be >= dt = {self.dt}, got {self.horizon}")
+            raise ValueError(f"horizon: must be >= dt = {self.dt} s, got {self.horizon} s")
+        m_max = self.cluster.max_singularity_measure
         if self.terminate_on_singularity is not None:
-            object.__setattr__(
-                self,
-                "terminate_on_singularity",
-                _positive("terminate_on_singularity", self.terminate_on_singularity),
-            )
+            v = _positive("terminate_on_singularity", self.terminate_on_singularity)
+            if v > m_max:
+                raise ValueError(
+                    f"terminate_on_singularity: must lie in (0, {m_max:.4g}] (the largest "
+                    f"possible m is (4/3)^3), got {self.terminate_on_singularity!r}"
+                )
+            object.__setattr__(self, "terminate_on_singularity", v)
+        yaw = _positive("max_yaw_offset_deg", self.max_yaw_offset_deg, allow_zero=True)
+        if yaw > 180.0:
+            raise ValueError(f"max_yaw_offset_deg: must lie in [0, 180] deg, got {yaw:g} deg")
+        angle = _positive("random_max_angle_deg", self.random_max_angle_deg)
+        if angle > 180.0:
+            raise ValueError(f"random_max_angle_deg: must lie in (0, 180] deg, got {angle:g} deg")
+        min_m = _positive("random_min_measure", self.random_min_measure, allow_zero=True)
+        if min_m >= 1.0:
+            raise ValueError(f"random_min_measure: must lie in [0, 1), got {min_m:g}")
+        object.__setattr__(self, "max_yaw_offset_deg", yaw)
+        object.__setattr__(self, "random_max_angle_deg", angle)
+        object.__setattr__(self, "random_min_measure", min_m)
         object.__setattr__(
             self,
             "settings",
             ScenarioSettings(
-                max_yaw_offset=math.radians(
-                    _positive("max_yaw_offset_deg", self.max_yaw_offset_deg, allow_zero=True)
-                ),
-                random_max_angle=math.radians(
-                    _positive("random_max_angle_deg", self.random_max_angle_deg)
-                ),
-                random_min_measure=self.random_min_measure,
+                max_yaw_offset=math.radians(yaw),
+                random_max_angle=math.radians(angle),
+                random_min_measure=min_m,
             ),
         )
-        p = np.zeros(kernel.PARAM_SIZE)
-        p[kernel.P_DT] = self.dt
-        p[kernel.P_MAX_RATE] = self.cluster.max_gimbal_rate
-        p[kernel.P_H] = self.cluster.wheel_momentum
-        p[kernel.P_DELTA] = self.cluster.pyramid_angle
-        p[kernel.P_HORIZON] = self.horizon
-        p[kernel.P_OMEGA_BOUND] = self.omega_bound
-        p[kernel.P_W_ATT] = self.attitude_weight
-        p[kernel.P_W_SING] = self.singularity_weight
-        p[kernel.P_M_SAFE] = self.singularity_threshold
-        p[kernel.P_W_EFFORT] = self.effort_weight
-        p[kernel.P_W_RATE] = self.body_rate_weight
-        p[kernel.P_RATE_SCALE] = self.body_rate_scale
-        p[kernel.P_COS_DELTA] = math.cos(self.cluster.pyramid_angle)
-        p[kernel.P_SIN_DELTA] = math.sin(self.cluster.pyramid_angle)
-        p.setflags(write=False)
-        object.__setattr__(self, "kernel_params", p)
+        self._check_integrator()
+        p = np.zeros(L.PARAM_SIZE)
+        p[L.P_DT] = self.dt
+        p[L.P_MAX_RATE] = self.cluster.max_gimbal_rate
+        p[L.P_HORIZON] = self.horizon
+        p[L.P_OMEGA_BOUND] = self.omega_bound
+        p[L.P_W_ATT] = self.attitude_weight
+        p[L.P_W_SING] = self.singularity_weight
+        p[L.P_M_SAFE] = self.singularity_threshold
+        p[L.P_W_EFFORT] = self.effort_weight
+        p[L.P_W_RATE] = self.body_rate_weight
+        p[L.P_RATE_SCALE] = self.body_rate_scale
+        phys = kernel.KernelModel.physical_row(
+            self.spacecraft.inertia,
+            self.spacecraft.inertia_inv,
+            self.cluster.wheel_momentum,
+            self.cluster.pyramid_angle,
+        )
+        object.__setattr__(
+            self, "kernel_model", kernel.KernelModel(self.substeps, p, phys[None, :])
+        )
         # Number of control intervals in an episode; the last may end at the horizon exactly.
         object.__setattr__(self, "max_steps", int(math.ceil(self.horizon / self.dt - 1e-9)))
 
@@ -125,39 +179,121 @@ class SlewConfig:
             dtype=np.float32,
         )
         low = OBS_LOW.copy()
-        low[4:7] = -self.omega_bound
+        low[L.OBS.omega] = -self.omega_bound
         return low, high
 
+    def _check_integrator(self) -> None:
+        """Refuse a dt, substeps, max_gimbal_rate, wheel_momentum or inertia whose dynamics
+        the fixed-step RK4 cannot follow (they end in NaN a few steps in)."""
+        hs = self.dt / self.substeps
+        turn = self.cluster.max_gimbal_rate * hs
+        if turn > MAX_GIMBAL_TURN_PER_SUBSTEP:
+            need = math.ceil(self.cluster.max_gimbal_rate * self.dt / MAX_GIMBAL_TURN_PER_SUBSTEP)
+            raise ValueError(
+                f"dt, substeps, max_gimbal_rate: at max_gimbal_rate {self.cluster.max_gimbal_rate:g} "
+                f"rad/s, dt {self.dt:g} s and substeps {self.substeps} a gimbal turns up to "
+                f"{turn:.3g} rad per RK4 substep; the integrator needs <= pi/2: use substeps "
+                f">= {need}, a shorter dt or a lower max_gimbal_rate"
+            )
+        omega = self.max_body_rate(np.zeros(3))
+        if omega * hs > MAX_BODY_TURN_PER_SUBSTEP:
+            raise ValueError(
+                f"spacecraft, wheel_momentum, dt, substeps: with wheel_momentum "
+                f"{self.cluster.wheel_momentum:g} N m s and a smallest principal inertia of "
+                f"{self._min_inertia:.4g} kg m^2 the body rate can reach {omega:.3g} rad/s, and at "
+                f"dt/substeps = {hs:g} s the integrator resolves body rates up to "
+                f"{MAX_BODY_TURN_PER_SUBSTEP / hs:.3g} rad/s: use more substeps, a shorter dt, "
+                "a smaller wheel_momentum or a larger inertia"
+            )
+
+    @property
+    def _min_inertia(self) -> float:
+        return float(np.linalg.eigvalsh(self.spacecraft.inertia)[0])
+
+    def max_body_rate(self, omega0: np.ndarray) -> float:
+        """An upper bound (rad/s) of the body rate over an episode starting at body rate
+        ``omega0``: the body's momentum ``|I omega| <= |I omega0| + 8 h`` (the total momentum
+        is conserved and the cluster holds at most 4 h, at the start and later)."""
+        body = float(np.linalg.norm(self.spacecraft.inertia @ omega0))
+        return (body + 8.0 * self.cluster.wheel_momentum) / self._min_inertia
+
+    def check_reset_options(
+        self, options: object, num_envs: int | None = None
+    ) -> dict[str, np.ndarray] | None:
+        """Reset options validated in full, before anything is reseeded or drawn.
+
+        Returns ``None`` (no options) or a dict of float64 arrays: for the single env
+        (``num_envs`` None) each of shape ``(k,)``; for the batched env ``(k,)`` (every
+        sub-env) or ``(num_envs, k)`` (row i for sub-env i), and ``reset_mask`` a bool
+        ``(num_envs,)`` array. Quaternions must have unit norm (1e-6) and are
+        renormalized; ``omega`` must stay within what the integrator resolves
+        (:meth:`max_body_rate`). ``ValueError`` names the option.
+        """
+        if options is None:
+            return None
+        if not isinstance(options, Mapping):
+            raise ValueError(
+                f"reset options: expected a dict such as {{'omega': [0, 0, 0]}}, got {options!r}"
+            )
+        allowed = set(RESET_OPTION_KEYS) | ({"reset_mask"} if num_envs is not None else set())
+        unknown = [k for k in options if k not in allowed]
+        if unknown:
+            raise ValueError(f"reset options: unknown keys {unknown!r}; known: {sorted(allowed)}")
+        out: dict[str, np.ndarray] = {}
+        for key, value in options.items():
+            if value is None:
+                continue
+            name = f"options[{key!r}]"
+            if key == "reset_mask":
+                mask = np.asarray(value)
+                if mask.dtype != bool or mask.shape != (num_envs,):
+                    raise ValueError(
+                        f"{name}: expected a boolean array of shape ({num_envs},), got {value!r}"
+                    )
+                out[key] = mask.copy()
+                continue
+            size = _OPTION_SIZES[key]
+            arr = real_array(value, name)
+            shapes = [(size,)] + ([(num_envs, size)] if num_envs is not None else [])
+            if arr.shape not in shapes:
+                want = " or ".join(str(s) for s in shapes)
+                raise ValueError(f"{name}: expected shape {want}, got {arr.shape}")
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"{name}: must be finite, got {arr.tolist()}")
+            if key in ("quaternion", "target_quaternion"):
+                norm = np.linalg.norm(arr, axis=-1, keepdims=True)
+                if np.any(np.abs(norm - 1.0) > 1e-6):
+                    raise ValueError(
+                        f"{name}: quaternion must have unit norm, got |q| = "
+                        f"{np.ravel(norm).tolist()}"
+                    )
+            if key == "omega":
+                hs = self.dt / self.substeps
+                for w in arr.reshape(-1, 3):
+                    bound = self.max_body_rate(w)
+                    if bound * hs > MAX_BODY_TURN_PER_SUBSTEP:
+                        raise ValueError(
+                            f"{name}: |omega| = {np.linalg.norm(w):.4g} rad/s lets the body rate "
+                            f"reach {bound:.3g} rad/s; at dt/substeps = {hs:g} s the integrator "
+                            f"resolves up to {MAX_BODY_TURN_PER_SUBSTEP / hs:.3g} rad/s "
+                            "(use more substeps or a smaller omega)"
+                        )
+            out[key] = arr
+        return out
+
     def initial_condition(
-        self, rng: np.random.Generator, options: dict[str, Any] | None
+        self, rng: np.random.Generator, options: dict[str, np.ndarray] | None = None
     ) -> InitialCondition:
-        """The scenario's draw, with any reset options of CONVENTIONS.md applied."""
+        """The scenario's draw from ``rng``, with reset ``options`` (one env's, already
+        checked by :meth:`check_reset_options`) replacing the parts they name.
+        Quaternions are renormalized by :func:`pack_states`."""
         ic = get_scenario(self.scenario)(rng, self.settings, self.cluster)
         if not options:
             return ic
-        unknown = set(options) - set(RESET_OPTION_KEYS) - {"reset_mask"}
-        if unknown:
-            raise ValueError(
-                f"reset options: unknown keys {sorted(unknown)}; known: {list(RESET_OPTION_KEYS)}"
-            )
         values = {k: getattr(ic, k) for k in RESET_OPTION_KEYS}
-        for key, shape in (
-            ("quaternion", 4),
-            ("omega", 3),
-            ("gimbal_angles", 4),
-            ("target_quaternion", 4),
-        ):
-            if key not in options or options[key] is None:
-                continue
-            if key in ("quaternion", "target_quaternion"):
-                values[key] = np.array(unit_quaternion(options[key], f"options[{key!r}]"))
-                continue
-            arr = np.asarray(options[key], dtype=np.float64)
-            if arr.shape != (shape,):
-                raise ValueError(f"options[{key!r}]: expected shape ({shape},), got {arr.shape}")
-            if not np.all(np.isfinite(arr)):
-                raise ValueError(f"options[{key!r}]: must be finite, got {arr.tolist()}")
-            values[key] = arr.copy()
+        for key in RESET_OPTION_KEYS:
+            if key in options:
+                values[key] = np.array(options[key], dtype=np.float64)
         return InitialCondition(**values)
 
 
@@ -182,7 +318,8 @@ def pack_states(ics: list[InitialCondition]) -> tuple[np.ndarray, np.ndarray]:
     ``(k, 4)`` of initial conditions, quaternions renormalized (one code path for both
     envs, so their states agree to the bit)."""
     x = np.array([np.concatenate([ic.quaternion, ic.omega, ic.gimbal_angles]) for ic in ics])
-    x[:, :4] /= np.sqrt(np.einsum("ij,ij->i", x[:, :4], x[:, :4]))[:, None]
+    q = x[:, L.Q]
+    q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
     qt = np.array([ic.target_quaternion for ic in ics], dtype=np.float64)
     return x, qt
 
@@ -190,18 +327,16 @@ def pack_states(ics: list[InitialCondition]) -> tuple[np.ndarray, np.ndarray]:
 def check_actions(actions: Any, shape: tuple[int, ...]) -> np.ndarray:
     """Actions of the given shape as a contiguous, writable float32 or float64 array (the
     kernel's compiled variants; anything else is copied into one, so an odd input never
-    costs a fresh compilation); ``ValueError`` on a wrong shape. NaN/inf are rejected by
+    costs a fresh compilation); ``ValueError`` on a wrong shape or on entries that are
+    not real numbers (bools, strings, complex numbers). NaN/inf are rejected by
     :func:`cmg_gym.kernel.step`, before any env state changes."""
     a = np.asarray(actions)
-    if (
-        (a.dtype != np.float32 and a.dtype != np.float64)
-        or not a.flags.c_contiguous
-        or not a.flags.writeable
-    ):
-        try:
-            a = np.array(a, dtype=np.float32 if a.dtype == np.float32 else np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"action: expected numbers, got {actions!r}") from exc
+    if a.dtype != np.float32 and a.dtype != np.float64:
+        if a.dtype.kind not in "fiu":
+            raise ValueError(f"action: expected real numbers, got {actions!r}")
+        a = np.array(a, dtype=np.float64)
+    elif not a.flags.c_contiguous or not a.flags.writeable:
+        a = np.array(a)
     if a.shape != shape:
         raise ValueError(f"action: expected shape {shape}, got {a.shape}")
     return a
@@ -211,8 +346,10 @@ def observation_array(observation: Any, dtype: type) -> np.ndarray:
     """CMGSlew-v0 observations as an array of ``dtype``, of shape (18,) or (N, 18) (what a
     policy's ``predict`` takes); ``ValueError`` otherwise."""
     obs = np.asarray(observation, dtype=dtype)
-    if obs.shape[-1:] != (kernel.OBS_SIZE,) or obs.ndim not in (1, 2):
-        raise ValueError(f"observation: expected shape (18,) or (N, 18), got {obs.shape}")
+    if obs.shape[-1:] != (L.OBS_SIZE,) or obs.ndim not in (1, 2):
+        raise ValueError(
+            f"observation: expected shape ({L.OBS_SIZE},) or (N, {L.OBS_SIZE}), got {obs.shape}"
+        )
     return obs
 
 
@@ -224,13 +361,15 @@ def decode_observation(obs: np.ndarray) -> dict[str, np.ndarray]:
     ``singularity_measure`` (...); ``time`` and ``time_left`` (...) in s.
     """
     o = np.asarray(obs, dtype=np.float64)
-    if o.shape[-1:] != (18,):
-        raise ValueError(f"observation: expected last axis of size 18, got shape {o.shape}")
+    if o.shape[-1:] != (L.OBS_SIZE,):
+        raise ValueError(
+            f"observation: expected last axis of size {L.OBS_SIZE}, got shape {o.shape}"
+        )
     return {
-        "error_quaternion": o[..., 0:4],
-        "omega": o[..., 4:7],
-        "gimbal_angles": np.arctan2(o[..., 7:11], o[..., 11:15]),
-        "singularity_measure": o[..., 15],
-        "time": o[..., 16],
-        "time_left": o[..., 17],
+        "error_quaternion": o[..., L.OBS.error_quaternion],
+        "omega": o[..., L.OBS.omega],
+        "gimbal_angles": np.arctan2(o[..., L.OBS.sin_sigma], o[..., L.OBS.cos_sigma]),
+        "singularity_measure": o[..., L.OBS.singularity_measure],
+        "time": o[..., L.OBS.time],
+        "time_left": o[..., L.OBS.time_left],
     }

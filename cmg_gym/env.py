@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import gymnasium as gym
@@ -10,24 +9,10 @@ import numpy as np
 from gymnasium import spaces
 
 from cmg_gym import kernel as K
+from cmg_gym import layout as L
+from cmg_gym import transition
 from cmg_gym.config import ConfigProperties, SlewConfig, check_actions, pack_states
 from cmg_gym.params import CMGCluster, Spacecraft
-
-
-def info_from_row(row: np.ndarray, time: float) -> dict[str, Any]:
-    """The CONVENTIONS.md ``info`` of one kernel output row (views of a fresh array)."""
-    return {
-        "time": time,
-        "quaternion": row[K.Q],
-        "omega": row[K.OMEGA],
-        "gimbal_angles": row[K.SIGMA],
-        "gimbal_rates": row[K.RATES],
-        "cmg_momentum": row[K.CMG_H],
-        "total_momentum_inertial": row[K.TOTAL_H],
-        "singularity_measure": float(row[K.MEASURE]),
-        "attitude_error_deg": math.degrees(row[K.ERR_ANGLE]),
-        "reward_terms": dict(zip(K.REWARD_TERM_NAMES, row[K.REWARD_TERMS].tolist(), strict=True)),
-    }
 
 
 class CMGSlewEnv(ConfigProperties, gym.Env):
@@ -190,12 +175,9 @@ class CMGSlewEnv(ConfigProperties, gym.Env):
         low, high = self.config.observation_bounds
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
-        cfg = self.config
-        self._inertia = cfg.spacecraft.inertia
-        self._inertia_inv = cfg.spacecraft.inertia_inv
-        self._p = cfg.kernel_params
+        self._model = self.config.kernel_model
         self._x: np.ndarray | None = None
-        self._x_spare = np.empty((1, K.STATE_SIZE))
+        self._x_spare = np.empty((1, L.STATE_SIZE))
         self._time = np.zeros(1)  # the kernel's time argument, refilled each step
         self._qt = np.zeros((1, 4))
         self._t = 0.0
@@ -211,16 +193,18 @@ class CMGSlewEnv(ConfigProperties, gym.Env):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
+        # Options are checked in full before the generator is reseeded or drawn from.
+        checked = self.config.check_reset_options(options)
         super().reset(seed=seed)
-        ic = self.config.initial_condition(self.np_random, options)
+        ic = self.config.initial_condition(self.np_random, checked)
         x, qt = pack_states([ic])
-        y, obs = K.measure(x, qt, np.zeros(1), self._inertia, self._p)
+        y, obs = K.measure(x, qt, np.zeros(1), model=self._model)
         self._x, self._qt, self._t, self._steps = x, qt, 0.0, 0
         self._row = y[0]
         self._obs = obs[0]
         if self.render_mode == "human":
             self.render()
-        return obs[0], info_from_row(y[0], 0.0)
+        return obs[0], transition.info(y[0], 0.0, transition.reset_terms(self.config, y[0]))
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._x is None:
@@ -231,35 +215,19 @@ class CMGSlewEnv(ConfigProperties, gym.Env):
         self._time[0] = t
         # Two state buffers in turn: the kernel writes the new state into the spare one.
         x_new, y, obs = K.step(
-            self._x, a[None, :], self._qt, self._time, self.config.substeps,
-            self._inertia, self._inertia_inv, self._p, self._x_spare,
-        )  # fmt: skip
+            self._x, a[None, :], self._qt, self._time, model=self._model, out=self._x_spare
+        )
         row = y[0]
         self._x_spare, self._x = self._x, x_new
         self._t, self._steps, self._row, self._obs = t, steps, row, obs[0]
-        reward = float(row[K.REWARD])
-        info = info_from_row(row, t)
-        cfg = self.config
-        terminated = cfg.terminate_on_singularity is not None and (
-            row[K.MEASURE] < cfg.terminate_on_singularity
-        )
-        if terminated:
-            reward -= cfg.singularity_penalty
-            info["reward_terms"]["termination"] = -cfg.singularity_penalty
-        truncated = steps >= cfg.max_steps
+        out = transition.outcome(self.config, row, steps)
+        info = transition.info(row, t, out.reward_terms)
+        terminated, truncated = bool(out.terminated), bool(out.truncated)
         if terminated or truncated:
-            info["is_success"] = self._is_success(row)
+            info["is_success"] = bool(transition.is_success(self.config, row))
         if self.render_mode == "human":
             self.render()
-        return obs[0], reward, bool(terminated), bool(truncated), info
-
-    def _is_success(self, row: np.ndarray) -> bool:
-        cfg = self.config
-        w = row[K.OMEGA]
-        return bool(
-            math.degrees(row[K.ERR_ANGLE]) <= cfg.success_attitude_deg
-            and math.sqrt(w @ w) <= cfg.success_rate
-        )
+        return obs[0], float(out.reward), terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:

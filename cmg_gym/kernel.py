@@ -35,6 +35,37 @@ import numba
 import numpy as np
 from numba import njit, prange
 
+from cmg_gym.layout import (
+    ERR_Q,
+    MEASURE,
+    OBS,
+    OBS_SIZE,
+    OMEGA,
+    OUT_SIZE,
+    P_DT,
+    P_HORIZON,
+    P_M_SAFE,
+    P_MAX_RATE,
+    P_OMEGA_BOUND,
+    P_RATE_SCALE,
+    P_W_ATT,
+    P_W_EFFORT,
+    P_W_RATE,
+    P_W_SING,
+    PARAM_SIZE,
+    PHYS_COS_DELTA,
+    PHYS_H,
+    PHYS_J,
+    PHYS_JINV,
+    PHYS_SIN_DELTA,
+    PHYS_SIZE,
+    RATES,
+    REWARD,
+    REWARD_TERMS,
+    SIGMA,
+    STATE_SIZE,
+)
+
 _PARALLEL_MIN_BATCH = 256
 """From this batch size the kernel may thread over blocks (see :class:`_VariantChooser`).
 Threads start to pay near 128 envs on 2 cores; below 256 the gain is not worth timing."""
@@ -147,14 +178,16 @@ def _body_momentum(w1, w2, w3, hx, hy, hz, J):
 
 
 @njit(inline="always", cache=True, error_model="numpy")
-def _derivative(q0, q1, q2, q3, w1, w2, w3, g, J, Jinv):
-    """(q_dot, omega_dot) from Eqs. (12) and (14), given the CMG terms ``g``."""
+def _derivative(q0, q1, q2, q3, w1, w2, w3, g, J, Jinv, e):
+    """(q_dot, omega_dot) from Eqs. (12) and (14), given the CMG terms ``g`` and the
+    external torque ``e`` (body axes, held over the interval)."""
     hx, hy, hz, tx, ty, tz = g
-    # Eq. (14): I omega_dot = -omega x (I omega + h) - C sigma_dot
+    # Eq. (14) with an external torque: I omega_dot = -omega x (I omega + h) - (C sigma_dot - e).
+    # Written so that e = 0 gives the bits of the torque-free equation (t - 0.0 is t exactly).
     lx, ly, lz = _body_momentum(w1, w2, w3, hx, hy, hz, J)
-    bx = -(w2 * lz - w3 * ly) - tx
-    by = -(w3 * lx - w1 * lz) - ty
-    bz = -(w1 * ly - w2 * lx) - tz
+    bx = -(w2 * lz - w3 * ly) - (tx - e[0])
+    by = -(w3 * lx - w1 * lz) - (ty - e[1])
+    bz = -(w1 * ly - w2 * lx) - (tz - e[2])
     dw1 = Jinv[0] * bx + Jinv[1] * by + Jinv[2] * bz
     dw2 = Jinv[3] * bx + Jinv[4] * by + Jinv[5] * bz
     dw3 = Jinv[6] * bx + Jinv[7] * by + Jinv[8] * bz
@@ -177,35 +210,29 @@ def _rotate(s, c, sp, cp):
     )  # fmt: skip
 
 
-# Column layout of the packed state ``x`` and of the kernel output ``y``.
-Q = slice(0, 4)
-OMEGA = slice(4, 7)
-SIGMA = slice(7, 11)
-STATE_SIZE = 11
-ERR_Q = slice(11, 15)
-ERR_ANGLE = 15
-MEASURE = 16
-CMG_H = slice(17, 20)
-TOTAL_H = slice(20, 23)
-RATES = slice(23, 27)
-REWARD_TERMS = slice(27, 31)
-REWARD_TERM_NAMES = ("attitude", "singularity", "effort", "body_rate")
-REWARD = 31
-OUT_SIZE = 32
-OBS_SIZE = 18
-
-# Layout of the float parameter vector ``p`` (built by ``cmg_gym.config.SlewConfig``).
-P_DT, P_MAX_RATE, P_H, P_DELTA, P_HORIZON, P_OMEGA_BOUND = 0, 1, 2, 3, 4, 5
-P_W_ATT, P_W_SING, P_M_SAFE, P_W_EFFORT, P_W_RATE, P_RATE_SCALE = 6, 7, 8, 9, 10, 11
-P_COS_DELTA, P_SIN_DELTA = 12, 13
-PARAM_SIZE = 14
-
 # Rows of the scratch array W[group, row, lane]: inputs, then what the kernel computes.
 # Rows 0:11 are x's columns (q, omega, sigma), then the actions and the target quaternion.
 _W_SIGMA, _W_ACTION, _W_TARGET = SIGMA.start, STATE_SIZE, STATE_SIZE + 4
 _W_SIN, _W_COS, _W_RATE, _W_SIN_PHI, _W_COS_PHI = 19, 23, 27, 31, 35  # phi: half-substep angle
-_W_OUT = 39  # ERR_Q .. REWARD of ``y`` (21 rows), in y's order
+_W_PHYS = 39  # the env's physical row (PHYS_SIZE rows: inertia, its inverse, h, cos/sin delta)
+_W_J, _W_JINV = _W_PHYS + PHYS_J.start, _W_PHYS + PHYS_JINV.start
+_W_H, _W_CD, _W_SD = _W_PHYS + PHYS_H, _W_PHYS + PHYS_COS_DELTA, _W_PHYS + PHYS_SIN_DELTA
+_W_TORQUE = _W_PHYS + PHYS_SIZE  # external torque (3 rows)
+_W_OUT = _W_TORQUE + 3  # ERR_Q .. REWARD of ``y`` (21 rows), in y's order
 _W_ROWS = _W_OUT + OUT_SIZE - ERR_Q.start
+# Observation columns, from the layout (numba reads module-level ints as constants).
+_O_ERR_Q, _O_OMEGA = OBS.error_quaternion.start, OBS.omega.start
+_O_SIN, _O_COS = OBS.sin_sigma.start, OBS.cos_sigma.start
+_O_MEASURE, _O_TIME, _O_TIME_LEFT = OBS.singularity_measure, OBS.time, OBS.time_left
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _lane_tuple9(W, g, row, j):
+    return (
+        W[g, row, j], W[g, row + 1, j], W[g, row + 2, j],
+        W[g, row + 3, j], W[g, row + 4, j], W[g, row + 5, j],
+        W[g, row + 6, j], W[g, row + 7, j], W[g, row + 8, j],
+    )  # fmt: skip
 
 
 @njit(inline="always", cache=True, error_model="numpy")
@@ -241,11 +268,14 @@ def _prepare_fixup(W, g, hh):
 
 
 @njit(inline="always", cache=True, error_model="numpy")
-def _substep(W, g, hs, h, cd, sd, J, Jinv):
+def _substep(W, g, hs):
     """One RK4 substep for the lanes of group ``g``, in place (a vectorized loop)."""
     hh = 0.5 * hs
     k6 = hs / 6.0
     for j in range(LANES):
+        J, Jinv = _lane_tuple9(W, g, _W_J, j), _lane_tuple9(W, g, _W_JINV, j)
+        h, cd, sd = W[g, _W_H, j], W[g, _W_CD, j], W[g, _W_SD, j]
+        e = (W[g, _W_TORQUE, j], W[g, _W_TORQUE + 1, j], W[g, _W_TORQUE + 2, j])
         q0, q1, q2, q3 = W[g, 0, j], W[g, 1, j], W[g, 2, j], W[g, 3, j]
         w1, w2, w3 = W[g, 4, j], W[g, 5, j], W[g, 6, j]
         s = (W[g, _W_SIN, j], W[g, _W_SIN + 1, j], W[g, _W_SIN + 2, j], W[g, _W_SIN + 3, j])
@@ -265,18 +295,18 @@ def _substep(W, g, hs, h, cd, sd, J, Jinv):
         g0 = _cmg_terms(s, c, r, h, cd, sd)
         gm = _cmg_terms(sm, cm, r, h, cd, sd)
         gf = _cmg_terms(sf, cf, r, h, cd, sd)
-        a0, a1, a2, a3, a4, a5, a6 = _derivative(q0, q1, q2, q3, w1, w2, w3, g0, J, Jinv)
+        a0, a1, a2, a3, a4, a5, a6 = _derivative(q0, q1, q2, q3, w1, w2, w3, g0, J, Jinv, e)
         b0, b1, b2, b3, b4, b5, b6 = _derivative(
             q0 + hh * a0, q1 + hh * a1, q2 + hh * a2, q3 + hh * a3,
-            w1 + hh * a4, w2 + hh * a5, w3 + hh * a6, gm, J, Jinv,
+            w1 + hh * a4, w2 + hh * a5, w3 + hh * a6, gm, J, Jinv, e,
         )  # fmt: skip
         c0, c1, c2, c3, c4, c5, c6 = _derivative(
             q0 + hh * b0, q1 + hh * b1, q2 + hh * b2, q3 + hh * b3,
-            w1 + hh * b4, w2 + hh * b5, w3 + hh * b6, gm, J, Jinv,
+            w1 + hh * b4, w2 + hh * b5, w3 + hh * b6, gm, J, Jinv, e,
         )  # fmt: skip
         d0, d1, d2, d3, d4, d5, d6 = _derivative(
             q0 + hs * c0, q1 + hs * c1, q2 + hs * c2, q3 + hs * c3,
-            w1 + hs * c4, w2 + hs * c5, w3 + hs * c6, gf, J, Jinv,
+            w1 + hs * c4, w2 + hs * c5, w3 + hs * c6, gf, J, Jinv, e,
         )  # fmt: skip
         q0 += k6 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
         q1 += k6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
@@ -297,14 +327,15 @@ def _substep(W, g, hs, h, cd, sd, J, Jinv):
 
 
 @njit(inline="always", cache=True, error_model="numpy")
-def _derived(W, g, p, J):
+def _derived(W, g, p):
     """Error quaternion and angle, singularity measure, CMG and total momentum, reward
     terms, into the output rows of group ``g`` (a vectorized loop)."""
-    h, cd, sd = p[P_H], p[P_COS_DELTA], p[P_SIN_DELTA]
     w_att, w_sing, m_safe = p[P_W_ATT], p[P_W_SING], p[P_M_SAFE]
     w_eff, w_rate, rate_scale = p[P_W_EFFORT], p[P_W_RATE], p[P_RATE_SCALE]
     o = _W_OUT - ERR_Q.start  # row of y's column k is o + k
     for j in range(LANES):
+        J = _lane_tuple9(W, g, _W_J, j)
+        h, cd, sd = W[g, _W_H, j], W[g, _W_CD, j], W[g, _W_SD, j]
         q0, q1, q2, q3 = W[g, 0, j], W[g, 1, j], W[g, 2, j], W[g, 3, j]
         w1, w2, w3 = W[g, 4, j], W[g, 5, j], W[g, 6, j]
         t0, t1 = W[g, _W_TARGET, j], W[g, _W_TARGET + 1, j]
@@ -377,23 +408,14 @@ def _derived(W, g, p, J):
 
 
 @njit(cache=True, error_model="numpy")
-def _block(lo, hi, x, actions, q_target, time, substeps, inertia, inertia_inv, p, x_out, y, obs):
+def _block(lo, hi, x, actions, q_target, time, torque, substeps, phys, p, x_out, y, obs):
     """Envs ``lo:hi`` of :func:`step`: copy in, compute in SIMD groups, copy out.
     Returns the number of non-finite action entries seen (counting padded lanes)."""
     ngroups = (hi - lo + LANES - 1) // LANES
     W = np.empty((ngroups, _W_ROWS, LANES))
-    dt, h, cd, sd = p[P_DT], p[P_H], p[P_COS_DELTA], p[P_SIN_DELTA]
+    dt = p[P_DT]
     hs = dt / max(substeps, 1)
-    J = (
-        inertia[0, 0], inertia[0, 1], inertia[0, 2],
-        inertia[1, 0], inertia[1, 1], inertia[1, 2],
-        inertia[2, 0], inertia[2, 1], inertia[2, 2],
-    )  # fmt: skip
-    Jinv = (
-        inertia_inv[0, 0], inertia_inv[0, 1], inertia_inv[0, 2],
-        inertia_inv[1, 0], inertia_inv[1, 1], inertia_inv[1, 2],
-        inertia_inv[2, 0], inertia_inv[2, 1], inertia_inv[2, 2],
-    )  # fmt: skip
+    shared_phys, shared_torque = phys.shape[0] == 1, torque.shape[0] == 1
     big_rate = 0.5 * hs * p[P_MAX_RATE] > _SINCOS_LIMIT
     nonfinite = 0
     for g in range(ngroups):
@@ -406,40 +428,47 @@ def _block(lo, hi, x, actions, q_target, time, substeps, inertia, inertia_inv, p
             for k in range(4):
                 W[g, _W_ACTION + k, j] = actions[i, k]
                 W[g, _W_TARGET + k, j] = q_target[i, k]
-                large |= abs(x[i, 7 + k]) > _SINCOS_LIMIT
+                large |= abs(x[i, SIGMA.start + k]) > _SINCOS_LIMIT
                 nonfinite += not math.isfinite(actions[i, k])
+            ip = 0 if shared_phys else i
+            for k in range(PHYS_SIZE):
+                W[g, _W_PHYS + k, j] = phys[ip, k]
+            it = 0 if shared_torque else i
+            for k in range(3):
+                W[g, _W_TORQUE + k, j] = torque[it, k]
         _prepare(W, g, 0.5 * hs, p[P_MAX_RATE])
         if large:
             _prepare_fixup(W, g, 0.5 * hs)
         for _ in range(substeps):
-            _substep(W, g, hs, h, cd, sd, J, Jinv)
-        _derived(W, g, p, J)
+            _substep(W, g, hs)
+        _derived(W, g, p)
     # Copy out (scalar).
     bound, horizon = p[P_OMEGA_BOUND], p[P_HORIZON]
     o = _W_OUT - ERR_Q.start
     for i in range(lo, hi):
         g, j = (i - lo) // LANES, (i - lo) % LANES
-        for k in range(7):
+        for k in range(SIGMA.start):
             y[i, k] = x_out[i, k] = W[g, k, j]
         for k in range(4):
-            sigma = x[i, 7 + k] + W[g, _W_RATE + k, j] * dt if substeps > 0 else x[i, 7 + k]
-            y[i, 7 + k] = x_out[i, 7 + k] = sigma
+            s0 = x[i, SIGMA.start + k]
+            sigma = s0 + W[g, _W_RATE + k, j] * dt if substeps > 0 else s0
+            y[i, SIGMA.start + k] = x_out[i, SIGMA.start + k] = sigma
         for k in range(ERR_Q.start, OUT_SIZE):
             y[i, k] = W[g, o + k, j]
         for k in range(4):
-            obs[i, k] = W[g, _W_OUT + k, j]
-            obs[i, 7 + k] = W[g, _W_SIN + k, j]
-            obs[i, 11 + k] = W[g, _W_COS + k, j]
+            obs[i, _O_ERR_Q + k] = W[g, _W_OUT + k, j]
+            obs[i, _O_SIN + k] = W[g, _W_SIN + k, j]
+            obs[i, _O_COS + k] = W[g, _W_COS + k, j]
         for k in range(3):
-            obs[i, 4 + k] = min(max(W[g, 4 + k, j], -bound), bound)
-        obs[i, 15] = W[g, o + MEASURE, j]
+            obs[i, _O_OMEGA + k] = min(max(W[g, OMEGA.start + k, j], -bound), bound)
+        obs[i, _O_MEASURE] = W[g, o + MEASURE, j]
         tc = min(max(time[i], 0.0), horizon)
-        obs[i, 16] = tc
-        obs[i, 17] = horizon - tc
+        obs[i, _O_TIME] = tc
+        obs[i, _O_TIME_LEFT] = horizon - tc
     return nonfinite
 
 
-def _step_impl(x, actions, q_target, time, substeps, inertia, inertia_inv, p, x_out, y, obs):
+def _step_impl(x, actions, q_target, time, torque, substeps, phys, p, x_out, y, obs):
     # Outputs are arguments: arrays allocated by numpy cost less to hand back than
     # arrays allocated here (~0.4 us each to box), which matters at batch size 1.
     n = x.shape[0]
@@ -449,7 +478,7 @@ def _step_impl(x, actions, q_target, time, substeps, inertia, inertia_inv, p, x_
         lo = b * _BLOCK
         hi = min(n, lo + _BLOCK)
         nonfinite += _block(
-            lo, hi, x, actions, q_target, time, substeps, inertia, inertia_inv, p, x_out, y, obs
+            lo, hi, x, actions, q_target, time, torque, substeps, phys, p, x_out, y, obs
         )
     return nonfinite
 
@@ -528,7 +557,7 @@ class _VariantChooser:
     def run(self, n: int, args: tuple) -> int:
         if n < _PARALLEL_MIN_BATCH or numba.get_num_threads() == 1:
             return _step_serial(*args)
-        key = (n.bit_length(), args[4])
+        key = (n.bit_length(), args[5])
         threaded, probe = self.choose(key)
         t0 = _time.perf_counter()
         nonfinite = (_step_parallel if threaded else _step_serial)(*args)
@@ -542,8 +571,61 @@ class _VariantChooser:
 _chooser = _VariantChooser()
 
 
+class KernelModel:
+    """What :func:`step` needs beyond the states: the RK4 ``substeps``, the shared
+    parameter vector ``params`` ``(PARAM_SIZE,)`` and the physical rows ``phys``
+    ``(M, PHYS_SIZE)``, one shared row (``M = 1``) or one per env (``M = N``); see
+    :mod:`cmg_gym.layout`. Built by :attr:`cmg_gym.config.SlewConfig.kernel_model`;
+    arrays are read-only."""
+
+    __slots__ = ("substeps", "params", "phys")
+
+    def __init__(self, substeps: int, params: np.ndarray, phys: np.ndarray) -> None:
+        if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)):
+            raise ValueError(f"substeps: must be an integer >= 1, got {substeps!r}")
+        if substeps < 1:
+            raise ValueError(f"substeps: must be >= 1, got {substeps}")
+        params = np.ascontiguousarray(params, dtype=np.float64)
+        phys = np.ascontiguousarray(phys, dtype=np.float64)
+        if params.shape != (PARAM_SIZE,):
+            raise ValueError(f"kernel params: expected shape ({PARAM_SIZE},), got {params.shape}")
+        if phys.ndim != 2 or phys.shape[1] != PHYS_SIZE or phys.shape[0] < 1:
+            raise ValueError(f"kernel phys: expected shape (M, {PHYS_SIZE}), got {phys.shape}")
+        params.setflags(write=False)
+        phys.setflags(write=False)
+        self.substeps = int(substeps)
+        self.params = params
+        self.phys = phys
+
+    @staticmethod
+    def physical_row(
+        inertia: np.ndarray, inertia_inv: np.ndarray, wheel_momentum: float, pyramid_angle: float
+    ) -> np.ndarray:
+        """One physical row ``(PHYS_SIZE,)`` of :mod:`cmg_gym.layout`."""
+        row = np.empty(PHYS_SIZE)
+        row[PHYS_J] = np.asarray(inertia, dtype=np.float64).reshape(9)
+        row[PHYS_JINV] = np.asarray(inertia_inv, dtype=np.float64).reshape(9)
+        row[PHYS_H] = wheel_momentum
+        row[PHYS_COS_DELTA] = math.cos(pyramid_angle)
+        row[PHYS_SIN_DELTA] = math.sin(pyramid_angle)
+        return row
+
+    def with_phys(self, phys: np.ndarray) -> KernelModel:
+        """The same model with other physical rows (e.g. one per env)."""
+        return KernelModel(self.substeps, self.params, phys)
+
+
+_NO_TORQUE = np.zeros((1, 3))
+_NO_TORQUE.setflags(write=False)
+
+
 def _batch_size(
-    x: np.ndarray, actions: np.ndarray | None, q_target: np.ndarray, time: np.ndarray
+    x: np.ndarray,
+    actions: np.ndarray | None,
+    q_target: np.ndarray,
+    time: np.ndarray,
+    model: KernelModel,
+    torque: np.ndarray,
 ) -> int:
     """N, or ``ValueError`` on mismatched shapes (the compiled loops do not bounds-check)."""
     n = x.shape[0]
@@ -552,13 +634,19 @@ def _batch_size(
         or q_target.shape != (n, 4)
         or time.shape != (n,)
         or (actions is not None and actions.shape != (n, 4))
+        or model.phys.shape[0] not in (1, n)
+        or torque.shape not in ((1, 3), (n, 3))
     ):
         got = ", ".join(
             f"{name} {None if a is None else a.shape}"
-            for name, a in (("x", x), ("actions", actions), ("q_target", q_target), ("time", time))
-        )
+            for name, a in (
+                ("x", x), ("actions", actions), ("q_target", q_target), ("time", time),
+                ("model.phys", model.phys), ("torque", torque),
+            )
+        )  # fmt: skip
         raise ValueError(
-            f"kernel: expected x (N, 11), actions (N, 4), q_target (N, 4), time (N,); got {got}"
+            "kernel: expected x (N, 11), actions (N, 4), q_target (N, 4), time (N,), "
+            f"model.phys (1 or N, {PHYS_SIZE}), torque (1 or N, 3); got {got}"
         )
     return n
 
@@ -568,41 +656,53 @@ def step(
     actions: np.ndarray,
     q_target: np.ndarray,
     time: np.ndarray,
-    substeps: int,
-    inertia: np.ndarray,
-    inertia_inv: np.ndarray,
-    p: np.ndarray,
+    *,
+    model: KernelModel,
+    torque: np.ndarray | None = None,
     out: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Advance packed states ``x = [q, omega, sigma]`` ``(N, 11)`` by one control interval.
 
     ``actions`` ``(N, 4)`` (float32 or float64) are normalized gimbal rates, clipped to
-    [-1, 1] and scaled by the max gimbal rate, held over ``p[P_DT]``: RK4 in
-    ``substeps`` steps, the quaternion renormalized after each. ``time`` ``(N,)`` is
-    the time at the end of the interval (for the observation). ``x`` is not modified.
+    [-1, 1] and scaled by the max gimbal rate, held over ``dt``: RK4 in
+    ``model.substeps`` steps, the quaternion renormalized after each. ``q_target``
+    ``(N, 4)``: the target attitudes. ``time`` ``(N,)`` is the time at the end of the
+    interval (for the observation). ``torque``: an external torque (N m, body axes)
+    held over the interval, ``(1, 3)`` shared or ``(N, 3)``; default none. ``x`` is
+    not modified.
 
     Returns ``(x_new, y, obs)``: the new packed state ``(N, 11)`` (written into ``out``
     if given, an array other than ``x``: the envs alternate two buffers), ``y``
     ``(N, 32)`` with the new state in columns 0:11, then the derived quantities, the
-    applied rates and the reward terms (column constants above), and the float32
+    applied rates and the reward terms (:mod:`cmg_gym.layout`), and the float32
     observation ``(N, 18)`` of :class:`cmg_gym.env.CMGSlewEnv`.
 
-    Raises ``ValueError`` on mismatched shapes, ``substeps < 1`` or a NaN/inf action;
-    the finiteness check happens inside the compiled call (cheaper than a numpy pass),
-    so ``out`` may have been written, but ``x`` never is.
+    Raises ``ValueError`` on mismatched shapes or a NaN/inf action; the finiteness
+    check happens inside the compiled call (cheaper than a numpy pass), so ``out``
+    may have been written, but ``x`` never is.
     """
-    if substeps < 1:
-        raise ValueError(f"substeps: must be >= 1, got {substeps}")
-    n = _batch_size(x, actions, q_target, time)
+    torque = _NO_TORQUE if torque is None else torque
+    n = _batch_size(x, actions, q_target, time, model, torque)
     if out is None:
         out = np.empty((n, STATE_SIZE))
     elif out.shape != (n, STATE_SIZE) or out is x:
         raise ValueError(f"kernel: out must be a new ({n}, {STATE_SIZE}) array")
     y = np.empty((n, OUT_SIZE))
     obs = np.empty((n, OBS_SIZE), dtype=np.float32)
-    if _chooser.run(
-        n, (x, actions, q_target, time, substeps, inertia, inertia_inv, p, out, y, obs)
-    ):
+    args = (
+        x,
+        actions,
+        q_target,
+        time,
+        torque,
+        model.substeps,
+        model.phys,
+        model.params,
+        out,
+        y,
+        obs,
+    )
+    if _chooser.run(n, args):
         bad = np.flatnonzero(~np.all(np.isfinite(actions), axis=1))
         if n == 1:
             raise ValueError(f"action: must be finite, got {actions[0].tolist()}")
@@ -614,17 +714,19 @@ def step(
 
 
 def measure(
-    x: np.ndarray, q_target: np.ndarray, time: np.ndarray, inertia: np.ndarray, p: np.ndarray
+    x: np.ndarray, q_target: np.ndarray, time: np.ndarray, *, model: KernelModel
 ) -> tuple[np.ndarray, np.ndarray]:
     """The ``(y, obs)`` of :func:`step` for states ``x`` without advancing them (zero
     rates): error quaternion ``conj(q) (x) q_target`` (scalar part >= 0), attitude error
     angle (rad), normalized singularity measure, CMG momentum (body axes), total
     inertial momentum (Eq. 2), and the reward terms of that state at zero action."""
-    n = _batch_size(x, None, q_target, time)
+    n = _batch_size(x, None, q_target, time, model, _NO_TORQUE)
     y = np.empty((n, OUT_SIZE))
     obs = np.empty((n, OBS_SIZE), dtype=np.float32)
     # float32 zeros: the same compiled specialization as the usual float32 actions; serial,
     # since without substeps the call is cheap and would only skew _chooser's timings
     zeros = np.zeros((n, 4), dtype=np.float32)
-    _step_serial(x, zeros, q_target, time, 0, inertia, inertia, p, np.empty_like(x), y, obs)
+    _step_serial(
+        x, zeros, q_target, time, _NO_TORQUE, 0, model.phys, model.params, np.empty_like(x), y, obs
+    )
     return y, obs

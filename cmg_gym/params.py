@@ -18,8 +18,38 @@ ASTREX_INERTIA = ((18941.0, -25.0, -243.0), (-25.0, 11804.0, 25.0), (-243.0, 25.
 _UNIT_TOL = 1e-6
 
 
+def real_number(value: object, name: str) -> float:
+    """``value`` as a finite float, or ``ValueError`` naming ``name``: ints and floats
+    (numpy's included) only; bools, strings and complex numbers are refused."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(
+        value, (int, float, np.integer, np.floating)
+    ):
+        raise ValueError(f"{name}: must be a real number, got {value!r}")
+    out = float(value)
+    if not math.isfinite(out):
+        raise ValueError(f"{name}: must be finite, got {value!r}")
+    return out
+
+
+def real_array(value: object, name: str) -> np.ndarray:
+    """``value`` as a float64 array of real numbers, or ``ValueError`` naming ``name``
+    (strings, bools, complex numbers and other objects are refused, not converted)."""
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError) as exc:  # ragged nested lists
+        raise ValueError(f"{name}: expected an array of real numbers, got {value!r}") from exc
+    if arr.dtype.kind == "O":
+        try:
+            arr = np.array([real_number(v, name) for v in arr.reshape(-1)]).reshape(arr.shape)
+        except ValueError:
+            raise ValueError(f"{name}: expected real numbers, got {value!r}") from None
+    if arr.dtype.kind not in "fiu":
+        raise ValueError(f"{name}: expected real numbers, got {value!r}")
+    return arr.astype(np.float64)
+
+
 def _frozen_array(value: object, shape: tuple[int, ...], name: str) -> np.ndarray:
-    arr = np.array(value, dtype=np.float64)
+    arr = real_array(value, name).copy()
     if arr.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -50,6 +80,12 @@ class Spacecraft:
         eig = np.linalg.eigvalsh(inertia)
         if eig.min() <= 0.0:
             raise ValueError(f"inertia: must be positive definite, eigenvalues {eig.tolist()}")
+        # A rigid body's principal moments obey the triangle inequality (I1 + I2 >= I3).
+        if eig[0] + eig[1] < eig[2] * (1.0 - 1e-12):
+            raise ValueError(
+                f"inertia: principal moments {eig.tolist()} kg m^2 break the triangle "
+                "inequality I1 + I2 >= I3 of a rigid body"
+            )
         object.__setattr__(self, "inertia", inertia)
         inv = np.linalg.inv(inertia)
         inv.setflags(write=False)
@@ -70,10 +106,7 @@ class CMGCluster:
 
     def __post_init__(self) -> None:
         for name in ("wheel_momentum", "pyramid_angle", "max_gimbal_rate"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"{name}: must be a finite number, got {value!r}")
-            object.__setattr__(self, name, float(value))
+            object.__setattr__(self, name, real_number(getattr(self, name), name))
         if self.wheel_momentum <= 0.0:
             raise ValueError(f"wheel_momentum: must be > 0, got {self.wheel_momentum}")
         if not 0.0 < self.pyramid_angle < math.pi / 2:
@@ -102,15 +135,24 @@ class Integrator:
     dt: float = 0.5
     substeps: int = 2
 
+    MAX_SUBSTEPS = 1000
+    """More substeps than this per interval would make a step slower than it is useful."""
+
     def __post_init__(self) -> None:
-        if not isinstance(self.dt, (int, float)) or not math.isfinite(self.dt) or self.dt <= 0:
-            raise ValueError(f"dt: must be a finite number > 0, got {self.dt!r}")
-        if isinstance(self.substeps, bool) or not isinstance(self.substeps, (int, np.integer)):
-            raise ValueError(f"substeps: must be an integer >= 1, got {self.substeps!r}")
-        if self.substeps < 1:
-            raise ValueError(f"substeps: must be an integer >= 1, got {self.substeps!r}")
-        object.__setattr__(self, "dt", float(self.dt))
-        object.__setattr__(self, "substeps", int(self.substeps))
+        dt = real_number(self.dt, "dt")
+        if dt <= 0:
+            raise ValueError(f"dt: must be > 0 s, got {self.dt!r}")
+        n = self.substeps
+        if (
+            isinstance(n, (bool, np.bool_))
+            or not isinstance(n, (int, np.integer))
+            or not 1 <= n <= self.MAX_SUBSTEPS
+        ):
+            raise ValueError(
+                f"substeps: must be an integer in [1, {self.MAX_SUBSTEPS}], got {self.substeps!r}"
+            )
+        object.__setattr__(self, "dt", dt)
+        object.__setattr__(self, "substeps", int(n))
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,10 +180,10 @@ class Maneuver:
         object.__setattr__(
             self, "initial_omega", _frozen_array(self.initial_omega, (3,), "initial_omega")
         )
-        d = self.duration
-        if not isinstance(d, (int, float)) or not math.isfinite(d) or d <= 0:
-            raise ValueError(f"duration: must be a finite number > 0, got {d!r}")
-        object.__setattr__(self, "duration", float(d))
+        d = real_number(self.duration, "duration")
+        if d <= 0:
+            raise ValueError(f"duration: must be > 0 s, got {self.duration!r}")
+        object.__setattr__(self, "duration", d)
 
     @classmethod
     def paper(cls, yaw_offset: float = 0.0) -> Maneuver:

@@ -4,7 +4,7 @@ Every function takes arrays with any number of leading batch axes: gimbal angles
 ``(..., 4)``, quaternions ``(..., 4)`` scalar first, vectors ``(..., 3)``.
 Equation numbers are those of Vadali & Krishnan (1995).
 
-Conventions (see CONVENTIONS.md): ``q`` gives the body frame relative to the
+Conventions (README, "Conventions and public contracts"): ``q`` gives the body frame relative to the
 inertial frame with ``q_dot = 0.5 H(q)^T omega`` (Eq. 12); ``R = dcm(q)`` maps
 inertial components to body components, so the total inertial momentum is
 ``R^T (I omega + h)`` (Eq. 2).

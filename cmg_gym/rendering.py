@@ -9,7 +9,7 @@ import os
 
 import numpy as np
 
-from cmg_gym import kernel as K
+from cmg_gym import layout as L
 from cmg_gym.config import SlewConfig
 from cmg_gym.physics import dcm
 
@@ -53,11 +53,11 @@ class Renderer:
         if time == 0.0 or (self._times and time < self._times[-1]):
             self._times, self._measures = [], []
         self._times.append(time)
-        self._measures.append(float(row[K.MEASURE]))
+        self._measures.append(float(row[L.MEASURE]))
 
         ax = self.ax3d
         ax.cla()
-        body = dcm(row[K.Q]).T  # columns: body axes in inertial components
+        body = dcm(row[L.Q]).T  # columns: body axes in inertial components
         target = dcm(q_target).T
         for k in range(3):
             ax.quiver(0, 0, 0, *body[:, k], color=_AXIS_COLORS[k], linewidth=2)
@@ -71,12 +71,12 @@ class Renderer:
         ax.set_xlabel("x", fontsize=7, labelpad=-12)
         ax.set_ylabel("y", fontsize=7, labelpad=-12)
         ax.set_zlabel("z (inertial)", fontsize=7, labelpad=-12)
-        err = math.degrees(row[K.ERR_ANGLE])
+        err = math.degrees(row[L.ERR_ANGLE])
         ax.set_title(
             f"t = {time:6.1f} s   error {err:6.2f} deg\nbody (solid) vs target (dashed)", fontsize=8
         )
 
-        sigma = row[K.SIGMA]
+        sigma = row[L.SIGMA]
         for i, dial in enumerate([*self.dials, self.dial4]):
             dial.cla()
             dial.plot([0, sigma[i]], [0, 1], color="k", linewidth=2)

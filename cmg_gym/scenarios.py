@@ -1,7 +1,7 @@
 """Named starting conditions for CMGSlew-v0.
 
 A scenario draws an initial state and a target attitude from the env's
-``np_random`` generator; the ``reset`` options of CONVENTIONS.md override any
+``np_random`` generator; the ``reset`` options (README, "Conventions and public contracts") override any
 part of it. Each sampler only takes the generator and the scenario settings, so
 the single env and each sub-env of the batched env draw identical episodes
 from identical seeds.

@@ -18,7 +18,9 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from cmg_gym import kernel as K
-from cmg_gym.config import ConfigProperties, SlewConfig, check_actions, pack_states
+from cmg_gym import layout as L
+from cmg_gym import transition
+from cmg_gym.config import ConfigProperties, SlewConfig, check_actions, check_seed, pack_states
 from cmg_gym.params import CMGCluster, Spacecraft
 
 
@@ -75,19 +77,16 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
         self.single_action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        cfg = self.config
-        self._inertia = cfg.spacecraft.inertia
-        self._inertia_inv = cfg.spacecraft.inertia_inv
-        self._p = cfg.kernel_params
+        self._model = self.config.kernel_model
         n = self.num_envs
         self._rngs: list[np.random.Generator] | None = None
-        self._x = np.zeros((n, K.STATE_SIZE))
-        self._x_spare = np.zeros((n, K.STATE_SIZE))  # the kernel writes new states here
+        self._x = np.zeros((n, L.STATE_SIZE))
+        self._x_spare = np.zeros((n, L.STATE_SIZE))  # the kernel writes new states here
         self._qt = np.zeros((n, 4))
         self._steps = np.zeros(n, dtype=np.int64)
         self._autoreset = np.zeros(n, dtype=bool)
-        self._y = np.zeros((n, K.OUT_SIZE))
-        self._obs = np.zeros((n, K.OBS_SIZE), dtype=np.float32)
+        self._y = np.zeros((n, L.OUT_SIZE))
+        self._obs = np.zeros((n, L.OBS_SIZE), dtype=np.float32)
         self._started = False
 
     @property
@@ -97,45 +96,39 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
 
     # -- reset ---------------------------------------------------------------
 
-    def _seed(self, seed: int | list[int | None] | None) -> None:
+    def _seeds(self, seed: int | list[int | None] | None) -> list[int | None] | None:
+        """The sub-envs' seeds (``seed + i``, or a list of N), checked; None keeps the
+        generators as they are."""
         n = self.num_envs
         if seed is None:
-            seeds: list[int | None] = [None] * n
-        elif isinstance(seed, (int, np.integer)):
-            seeds = [int(seed) + i for i in range(n)]
-        else:
+            return None
+        if isinstance(seed, (list, tuple, np.ndarray)):
             seeds = list(seed)
             if len(seeds) != n:
                 raise ValueError(f"seed: expected {n} seeds, got {len(seeds)}")
-        if seed is None and self._rngs is not None:
-            return
-        self._rngs = [seeding.np_random(s)[0] for s in seeds]
+            return [check_seed(s, f"seed[{i}]") for i, s in enumerate(seeds)]
+        first = check_seed(seed)
+        return [first + i for i in range(n)]
 
-    def _options_for(self, options: dict[str, Any] | None, i: int) -> dict[str, Any] | None:
-        """Sub-env ``i``'s reset options: row ``i`` of stacked ``(N, k)`` values, or the value
-        itself; the config validates them (unknown keys included)."""
-        if not options:
-            return None
-        out = {}
-        for key, value in options.items():
-            if key == "reset_mask" or value is None:
-                continue
-            arr = np.asarray(value, dtype=np.float64)
-            out[key] = arr[i] if arr.ndim == 2 else arr
-        return out
-
-    def _reset_envs(self, idx: np.ndarray, options: dict[str, Any] | None = None) -> None:
-        """Draw new episodes for sub-envs ``idx``; validates everything before writing."""
+    def _reset_envs(self, idx: np.ndarray, options: dict[str, np.ndarray] | None = None) -> None:
+        """Draw new episodes for sub-envs ``idx`` from their generators, with (checked)
+        reset options: an ``(N, k)`` option gives sub-env i its row i."""
         assert self._rngs is not None
         if len(idx) == 0:  # e.g. an all-False reset_mask
             return
-        x, qt = pack_states(
-            [
-                self.config.initial_condition(self._rngs[i], self._options_for(options, int(i)))
+        rows = None
+        if options:
+            rows = [
+                {k: (v[i] if v.ndim == 2 else v) for k, v in options.items() if k != "reset_mask"}
                 for i in idx
             ]
+        x, qt = pack_states(
+            [
+                self.config.initial_condition(self._rngs[i], None if rows is None else rows[j])
+                for j, i in enumerate(idx)
+            ]
         )
-        y, obs = K.measure(x, qt, np.zeros(len(idx)), self._inertia, self._p)
+        y, obs = K.measure(x, qt, np.zeros(len(idx)), model=self._model)
         self._x[idx], self._qt[idx], self._steps[idx] = x, qt, 0
         # Copy on write: earlier observations and infos handed out are views of these.
         self._y, self._obs = self._y.copy(), self._obs.copy()
@@ -144,16 +137,15 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        self._seed(seed)
-        mask = None if not options else options.get("reset_mask")
-        if mask is None:
-            idx = np.arange(self.num_envs)
-        else:
-            mask = np.asarray(mask, dtype=bool)
-            if mask.shape != (self.num_envs,):
-                raise ValueError(f"options['reset_mask']: expected shape ({self.num_envs},)")
-            idx = np.flatnonzero(mask)
-        self._reset_envs(idx, options)
+        # Everything is checked before a generator is reseeded or drawn from.
+        checked = self.config.check_reset_options(options, num_envs=self.num_envs)
+        seeds = self._seeds(seed)
+        if seeds is not None or self._rngs is None:
+            seeds = seeds if seeds is not None else [None] * self.num_envs
+            self._rngs = [seeding.np_random(s)[0] for s in seeds]
+        mask = None if not checked else checked.get("reset_mask")
+        idx = np.arange(self.num_envs) if mask is None else np.flatnonzero(mask)
+        self._reset_envs(idx, checked)
         self._autoreset[idx] = False
         self._started = True
         return self._obs, self._infos(self._y, self._steps)
@@ -168,21 +160,10 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
         a = check_actions(actions, (self.num_envs, 4))
         cfg = self.config
         steps = self._steps + 1
-        time = steps * cfg.dt
         x_new, y, obs = K.step(
-            self._x, a, self._qt, time, cfg.substeps, self._inertia, self._inertia_inv, self._p,
-            self._x_spare,
-        )  # fmt: skip
-        rewards = y[:, K.REWARD].copy()
-        if cfg.terminate_on_singularity is not None:
-            terminated = y[:, K.MEASURE] < cfg.terminate_on_singularity
-            rewards[terminated] -= cfg.singularity_penalty
-        else:
-            terminated = np.zeros(self.num_envs, dtype=bool)
-        truncated = steps >= cfg.max_steps
-        done = terminated | truncated
+            self._x, a, self._qt, steps * cfg.dt, model=self._model, out=self._x_spare
+        )
         mode = self.metadata["autoreset_mode"]
-
         restart = self._autoreset if mode == AutoresetMode.NEXT_STEP else None
         if restart is not None and restart.any():
             # NEXT_STEP: envs that ended last step start anew and ignore this action.
@@ -190,15 +171,18 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
             y = np.where(keep[:, None], y, self._y)
             obs = np.where(keep[:, None], obs, self._obs)
             steps = np.where(keep, steps, 0)
+        out = transition.outcome(cfg, y, steps)
+        rewards, terminated, truncated = out.reward.copy(), out.terminated, out.truncated
+        if restart is not None and restart.any():
             rewards[restart] = 0.0
             terminated = terminated & keep
             truncated = truncated & keep
-            done = done & keep
+        done = terminated | truncated
         # Two state buffers in turn (neither is handed out); envs restarting below get
         # their new state from _reset_envs.
         self._x_spare, self._x = self._x, x_new
         self._y, self._obs, self._steps = y, obs, steps
-        infos = self._infos(y, steps, done)
+        infos = self._infos(y, steps, done, out.reward_terms)
         if restart is not None and restart.any():
             idx = np.flatnonzero(restart)
             self._reset_envs(idx)
@@ -225,37 +209,20 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
         return obs.copy(), rewards, terminated, truncated, infos
 
     def _infos(
-        self, y: np.ndarray, steps: np.ndarray, done: np.ndarray | None = None
+        self,
+        y: np.ndarray,
+        steps: np.ndarray,
+        done: np.ndarray | None = None,
+        reward_terms: dict[str, np.ndarray] | None = None,
     ) -> dict[str, Any]:
-        dt = self.config.dt
-        # Views, not copies: every step's ``y`` is a fresh array that nothing writes again.
-        infos: dict[str, Any] = {
-            "time": steps * dt,
-            "quaternion": y[:, K.Q],
-            "omega": y[:, K.OMEGA],
-            "gimbal_angles": y[:, K.SIGMA],
-            "gimbal_rates": y[:, K.RATES],
-            "cmg_momentum": y[:, K.CMG_H],
-            "total_momentum_inertial": y[:, K.TOTAL_H],
-            "singularity_measure": y[:, K.MEASURE],
-            "attitude_error_deg": np.degrees(y[:, K.ERR_ANGLE]),
-            "reward_terms": {
-                name: y[:, K.REWARD_TERMS.start + j] for j, name in enumerate(K.REWARD_TERM_NAMES)
-            },
-        }
+        if reward_terms is None:  # a reset
+            reward_terms = transition.reset_terms(self.config, y)
+        else:
+            reward_terms = dict(reward_terms)  # the restart rows are written below
+        infos = transition.info(y, steps * self.config.dt, reward_terms)
         if done is not None and done.any():
-            cfg = self.config
-            w = y[:, K.OMEGA]
-            success = (np.degrees(y[:, K.ERR_ANGLE]) <= cfg.success_attitude_deg) & (
-                np.sqrt(np.einsum("ij,ij->i", w, w)) <= cfg.success_rate
-            )
-            infos["is_success"] = success & done
+            infos["is_success"] = transition.is_success(self.config, y) & done
             infos["_is_success"] = done.copy()
-            if cfg.terminate_on_singularity is not None:
-                term = np.where(
-                    y[:, K.MEASURE] < cfg.terminate_on_singularity, -cfg.singularity_penalty, 0.0
-                )
-                infos["reward_terms"]["termination"] = term
         return infos
 
     def close_extras(self, **kwargs: Any) -> None:

@@ -1,4 +1,4 @@
-"""Our dynamics against Basilisk's ``vscmgStateEffector`` (see ``tests/basilisk_crosscheck.py``).
+"""Our dynamics against Basilisk's ``vscmgStateEffector`` (see ``validation/basilisk_crosscheck.py``).
 
 The conventions (axes, attitude parameters, kinematics) are checked against
 Basilisk's own utilities first; then every case of the harness runs once per
@@ -14,7 +14,7 @@ import pytest
 
 from cmg_gym import physics
 from cmg_gym.params import CMGCluster, Spacecraft
-from tests import basilisk_crosscheck as X
+from validation import basilisk_crosscheck as X
 
 pytestmark = pytest.mark.basilisk
 

@@ -1,4 +1,4 @@
-"""CMGSlew-v0 and its batched twin: Gymnasium's checker, contracts of CONVENTIONS.md,
+"""CMGSlew-v0 and its batched twin: Gymnasium's checker, the public contracts of the README,
 determinism, bad input, rendering, and single == batched."""
 
 from __future__ import annotations

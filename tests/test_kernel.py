@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from cmg_gym import kernel as K
+from cmg_gym import layout as L
 from cmg_gym import physics
 from cmg_gym.config import SlewConfig
 
@@ -49,11 +50,11 @@ def test_non_finite_values_propagate() -> None:
     # to libm (beyond the fast reduction) and gives NaN momentum
     x, _, qt, time = _batch(3)
     x[0, 1] = np.nan
-    x[2, K.SIGMA.start] = np.inf
-    y, _ = K.measure(x, qt, time, SC.inertia, CFG.kernel_params)
-    assert np.isnan(y[0, K.ERR_ANGLE]) and np.isnan(y[0, K.REWARD])
+    x[2, L.SIGMA.start] = np.inf
+    y, _ = K.measure(x, qt, time, model=CFG.kernel_model)
+    assert np.isnan(y[0, L.ERR_ANGLE]) and np.isnan(y[0, L.REWARD])
     assert np.all(np.isfinite(y[1]))
-    assert np.isnan(y[2, K.CMG_H]).all() and np.isnan(y[2, K.MEASURE])
+    assert np.isnan(y[2, L.CMG_H]).all() and np.isnan(y[2, L.MEASURE])
 
 
 def test_atan2_nonneg_matches_numpy() -> None:
@@ -81,7 +82,7 @@ def _batch(n: int, seed: int = 3) -> tuple[np.ndarray, ...]:
 
 
 def _step(x, actions, qt, time):
-    return K.step(x, actions, qt, time, CFG.substeps, SC.inertia, SC.inertia_inv, CFG.kernel_params)
+    return K.step(x, actions, qt, time, model=CFG.kernel_model)
 
 
 @pytest.mark.parametrize("n", [5, 64, 67, 300])
@@ -95,7 +96,7 @@ def test_results_do_not_depend_on_batch_size_or_position(n: int) -> None:
         np.testing.assert_array_equal(yi[0], y[i])
         np.testing.assert_array_equal(oi[0], obs[i])
         np.testing.assert_array_equal(xi[0], x_new[i])
-    np.testing.assert_array_equal(x_new, y[:, : K.STATE_SIZE])
+    np.testing.assert_array_equal(x_new, y[:, : L.STATE_SIZE])
 
 
 def test_float32_and_float64_actions_agree() -> None:
@@ -108,13 +109,13 @@ def test_float32_and_float64_actions_agree() -> None:
 
 def test_gimbal_angles_beyond_the_fast_reduction_fall_back_to_libm() -> None:
     x, _, qt, time = _batch(6)
-    x[:, K.SIGMA] = [[3.0e6, -1.0, 2.0e7, 0.5]] * 6
-    x[3, K.SIGMA] = [0.1, 0.2, 0.3, 0.4]  # a small-angle env in the same SIMD group
-    y, _ = K.measure(x, qt, time, SC.inertia, CFG.kernel_params)
-    h = physics.cmg_momentum(x[:, K.SIGMA], CFG.cluster)
-    np.testing.assert_allclose(y[:, K.CMG_H], h, rtol=0, atol=1e-12 * CFG.cluster.wheel_momentum)
-    m = physics.singularity_measure(x[:, K.SIGMA], CFG.cluster.pyramid_angle)
-    np.testing.assert_allclose(y[:, K.MEASURE], m, rtol=0, atol=1e-13)
+    x[:, L.SIGMA] = [[3.0e6, -1.0, 2.0e7, 0.5]] * 6
+    x[3, L.SIGMA] = [0.1, 0.2, 0.3, 0.4]  # a small-angle env in the same SIMD group
+    y, _ = K.measure(x, qt, time, model=CFG.kernel_model)
+    h = physics.cmg_momentum(x[:, L.SIGMA], CFG.cluster)
+    np.testing.assert_allclose(y[:, L.CMG_H], h, rtol=0, atol=1e-12 * CFG.cluster.wheel_momentum)
+    m = physics.singularity_measure(x[:, L.SIGMA], CFG.cluster.pyramid_angle)
+    np.testing.assert_allclose(y[:, L.MEASURE], m, rtol=0, atol=1e-13)
 
 
 def test_nan_action_raises_without_touching_the_state() -> None:
@@ -130,17 +131,21 @@ def test_nan_action_raises_without_touching_the_state() -> None:
 
 def test_shape_and_argument_errors_name_the_problem() -> None:
     x, actions, qt, time = _batch(4)
-    p = CFG.kernel_params
+    model = CFG.kernel_model
     with pytest.raises(ValueError, match=r"actions \(3, 4\)"):
-        K.step(x, actions[:3], qt, time, 2, SC.inertia, SC.inertia_inv, p)
+        K.step(x, actions[:3], qt, time, model=model)
     with pytest.raises(ValueError, match=r"time \(5,\)"):
-        K.step(x, actions, qt, np.zeros(5), 2, SC.inertia, SC.inertia_inv, p)
+        K.step(x, actions, qt, np.zeros(5), model=model)
     with pytest.raises(ValueError, match="substeps"):
-        K.step(x, actions, qt, time, 0, SC.inertia, SC.inertia_inv, p)
+        K.KernelModel(0, model.params, model.phys)
+    with pytest.raises(ValueError, match=r"model.phys \(2, 21\)"):
+        K.step(x, actions, qt, time, model=model.with_phys(np.repeat(model.phys, 2, axis=0)))
+    with pytest.raises(ValueError, match=r"torque \(4, 2\)"):
+        K.step(x, actions, qt, time, model=model, torque=np.zeros((4, 2)))
     with pytest.raises(ValueError, match="out"):
-        K.step(x, actions, qt, time, 2, SC.inertia, SC.inertia_inv, p, out=x)
+        K.step(x, actions, qt, time, model=model, out=x)
     with pytest.raises(ValueError, match=r"x \(4, 10\)"):
-        K.measure(x[:, :10], qt, time, SC.inertia, p)
+        K.measure(x[:, :10], qt, time, model=model)
 
 
 _FRESH_BUILD = """

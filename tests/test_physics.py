@@ -10,6 +10,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from cmg_gym import kernel as K
+from cmg_gym import layout as L
 from cmg_gym import physics
 from cmg_gym.config import SlewConfig
 from cmg_gym.params import CMGCluster, Integrator, Maneuver, Spacecraft
@@ -137,10 +138,7 @@ def test_kernel_step_matches_adaptive_solver_on_numpy_equations() -> None:
     actions = np.array([0.3, -0.7, 0.1, 0.9])
     rates = actions * CLUSTER.max_gimbal_rate
     x = np.concatenate([q0, w0, sigma0])[None, :]
-    _, y, obs = K.step(
-        x, actions[None], q0[None], np.array([cfg.dt]), cfg.substeps,
-        inertia, cfg.spacecraft.inertia_inv, cfg.kernel_params,
-    )  # fmt: skip
+    _, y, obs = K.step(x, actions[None], q0[None], np.array([cfg.dt]), model=cfg.kernel_model)
     sol = solve_ivp(
         _reference_rhs(inertia, sigma0, rates),
         (0.0, cfg.dt),
@@ -149,18 +147,18 @@ def test_kernel_step_matches_adaptive_solver_on_numpy_equations() -> None:
         rtol=1e-12,
         atol=1e-14,
     )
-    np.testing.assert_allclose(y[0, K.Q], sol.y[:4, -1], atol=1e-10)
-    np.testing.assert_allclose(y[0, K.OMEGA], sol.y[4:, -1], atol=1e-12)
-    np.testing.assert_allclose(y[0, K.SIGMA], sigma0 + rates * cfg.dt, atol=1e-15)
+    np.testing.assert_allclose(y[0, L.Q], sol.y[:4, -1], atol=1e-10)
+    np.testing.assert_allclose(y[0, L.OMEGA], sol.y[4:, -1], atol=1e-12)
+    np.testing.assert_allclose(y[0, L.SIGMA], sigma0 + rates * cfg.dt, atol=1e-15)
     # Derived columns against the numpy functions at the new state.
-    qn, wn, sn = y[0, K.Q], y[0, K.OMEGA], y[0, K.SIGMA]
+    qn, wn, sn = y[0, L.Q], y[0, L.OMEGA], y[0, L.SIGMA]
     hn = physics.cmg_momentum(sn, CLUSTER)
-    np.testing.assert_allclose(y[0, K.CMG_H], hn, atol=1e-10)
-    np.testing.assert_allclose(y[0, K.MEASURE], physics.singularity_measure(sn, DELTA), atol=1e-12)
+    np.testing.assert_allclose(y[0, L.CMG_H], hn, atol=1e-10)
+    np.testing.assert_allclose(y[0, L.MEASURE], physics.singularity_measure(sn, DELTA), atol=1e-12)
     np.testing.assert_allclose(
-        y[0, K.TOTAL_H], physics.total_momentum_inertial(qn, wn, hn, inertia), atol=1e-9
+        y[0, L.TOTAL_H], physics.total_momentum_inertial(qn, wn, hn, inertia), atol=1e-9
     )
-    np.testing.assert_allclose(y[0, K.ERR_ANGLE], physics.attitude_error_angle(qn, q0), atol=1e-12)
+    np.testing.assert_allclose(y[0, L.ERR_ANGLE], physics.attitude_error_angle(qn, q0), atol=1e-12)
     np.testing.assert_allclose(obs[0, 0:4], physics.error_quaternion(qn, q0), atol=1e-7)
 
 
@@ -171,18 +169,14 @@ def _run(actions: np.ndarray, dt: float, substeps: int) -> tuple[np.ndarray, flo
     ic = Maneuver.paper()
     x = np.concatenate([ic.initial_attitude, [0.01, -0.005, 0.002], [0.2, -0.4, 0.1, 0.3]])[None]
     qt = ic.target_attitude[None]
-    sc = cfg.spacecraft
-    y, _ = K.measure(x, qt, np.zeros(1), sc.inertia, cfg.kernel_params)
-    h0 = y[0, K.TOTAL_H].copy()
+    y, _ = K.measure(x, qt, np.zeros(1), model=cfg.kernel_model)
+    h0 = y[0, L.TOTAL_H].copy()
     drift = norm_err = 0.0
     for k, a in enumerate(actions):
-        _, y, _ = K.step(
-            x, a[None], qt, np.array([(k + 1) * dt]), substeps, sc.inertia, sc.inertia_inv,
-            cfg.kernel_params,
-        )  # fmt: skip
-        x = y[:, : K.STATE_SIZE].copy()
-        drift = max(drift, float(np.linalg.norm(y[0, K.TOTAL_H] - h0)) / CLUSTER.wheel_momentum)
-        norm_err = max(norm_err, abs(float(np.linalg.norm(y[0, K.Q])) - 1.0))
+        _, y, _ = K.step(x, a[None], qt, np.array([(k + 1) * dt]), model=cfg.kernel_model)
+        x = y[:, : L.STATE_SIZE].copy()
+        drift = max(drift, float(np.linalg.norm(y[0, L.TOTAL_H] - h0)) / CLUSTER.wheel_momentum)
+        norm_err = max(norm_err, abs(float(np.linalg.norm(y[0, L.Q])) - 1.0))
     return x[0], drift, norm_err
 
 

@@ -145,8 +145,13 @@ def test_env_stays_finite_in_its_spaces_with_a_unit_quaternion(
     substeps: int,
     seq: tuple[np.ndarray, int],
 ) -> None:
-    env = _env(inertia, delta, dt=dt, substeps=substeps, horizon=100.0)
-    _reset(env, q, omega, sigma)
+    # Every configuration and start the env accepts stays finite; what it refuses (the
+    # integrator's documented bounds, cmg_gym.config) is not generated.
+    try:
+        env = _env(inertia, delta, dt=dt, substeps=substeps, horizon=100.0)
+        _reset(env, q, omega, sigma)
+    except ValueError:
+        assume(False)
     space = env.observation_space
     truncated, k = False, 0
     while not truncated:

@@ -18,26 +18,32 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
-from cmg_gym.vector_env import CMGSlewVectorEnv
+import cmg_gym  # noqa: F401  (registers the env ids)
 
 ENV_ID = "CMGSlew-v0"
+"""The default env id (every cmg-gym env id with a native batched twin works)."""
 
 
 class SB3VecEnv(VecEnv):
-    """``num_envs`` CMGSlew-v0 envs in one batched kernel, with SB3's ``VecEnv`` API.
+    """``num_envs`` envs of ``env_id`` (default CMGSlew-v0) in one batched kernel, with
+    SB3's ``VecEnv`` API (through the env id's native batched twin).
 
-    Keyword arguments are those of ``CMGSlew-v0`` (``scenario``, ``dt``, reward weights,
-    ...). Seeding follows SB3: ``seed(s)`` makes the next ``reset()`` seed sub-env ``i``
+    Keyword arguments are the env's (``scenario``, ``dt``, reward weights, ...). Seeding follows SB3: ``seed(s)`` makes the next ``reset()`` seed sub-env ``i``
     with ``s + i``, which reproduces ``gymnasium.make("CMGSlew-v0").reset(seed=s + i)``.
     Each info dict holds ``TimeLimit.truncated``; at an episode end also
     ``terminal_observation``, ``is_success``, ``attitude_error_deg`` and
     ``singularity_measure`` of the final state.
     """
 
-    def __init__(self, num_envs: int = 1, **env_kwargs: Any) -> None:
-        self.venv = CMGSlewVectorEnv(
-            num_envs=num_envs, autoreset_mode=AutoresetMode.SAME_STEP, **env_kwargs
+    def __init__(self, num_envs: int = 1, env_id: str = ENV_ID, **env_kwargs: Any) -> None:
+        self.venv = gym.make_vec(
+            env_id,
+            num_envs=num_envs,
+            vectorization_mode="vector_entry_point",
+            autoreset_mode=AutoresetMode.SAME_STEP,
+            **env_kwargs,
         )
+        self.env_id = env_id
         self.env_kwargs = dict(env_kwargs)
         super().__init__(
             num_envs, self.venv.single_observation_space, self.venv.single_action_space
@@ -74,7 +80,8 @@ class SB3VecEnv(VecEnv):
         if self._actions is None:
             raise RuntimeError("step_wait: call step_async() first")
         # SB3 clips actions to the box itself; clip here too so that any caller is safe.
-        actions = np.clip(self._actions.reshape(self.num_envs, 4), -1.0, 1.0)
+        shape = (self.num_envs, *self.action_space.shape)
+        actions = np.clip(self._actions.reshape(shape), -1.0, 1.0)
         self._actions = None
         obs, rewards, terminated, truncated, infos = self.venv.step(actions)
         dones = terminated | truncated

@@ -1,7 +1,7 @@
 """Print the README's integration-accuracy table: RK4 error of CMGSlew-v0 over 150 s of
 random gimbal rates, against a 256-substep reference run from the same start.
 
-    .venv/bin/python scripts/accuracy.py
+    .venv/bin/python -m validation.accuracy
 """
 
 from __future__ import annotations

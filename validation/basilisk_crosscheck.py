@@ -21,7 +21,7 @@ acceleration is torque over inertia). It is made small (``GIMBAL_INERTIA``) and 
 reference can also carry its momentum exactly (``gimbal_inertia=...``), so its
 effect on the comparison is measured rather than assumed.
 
-Run ``python -m tests.basilisk_crosscheck [--json PATH]`` for the comparison table.
+Run ``python -m validation.basilisk_crosscheck [--json PATH]`` for the comparison table.
 """
 
 from __future__ import annotations
@@ -777,9 +777,9 @@ def plot(results: Sequence[CrossCheck], path: str) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m tests.basilisk_crosscheck``: run the cases, print the table."""
+    """``python -m validation.basilisk_crosscheck``: run the cases, print the table."""
     parser = argparse.ArgumentParser(
-        prog="python -m tests.basilisk_crosscheck", description=__doc__.split("\n\n")[0]
+        prog="python -m validation.basilisk_crosscheck", description=__doc__.split("\n\n")[0]
     )
     parser.add_argument("--cases", nargs="+", choices=sorted(CASES), default=list(CASES))
     parser.add_argument("--json", metavar="PATH", help="also write the numbers as JSON")
@@ -797,7 +797,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.plot:
         plot(results, args.plot)
     if args.json:
-        from cmg_gym.cli import write_json
+        from cmg_gym.io import write_json
 
         write_json(args.json, {"basilisk_version": version("bsk"), "cases": summaries})
     return 0
