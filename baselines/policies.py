@@ -132,11 +132,12 @@ class RegulatorPolicy(BatchedPolicy):
         ev = ev * scale[:, None]
         return np.concatenate([np.sqrt(1.0 - np.sum(ev**2, -1, keepdims=True)), ev], axis=-1)
 
-    def act(self, observation: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
+    def torque(self, observation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(tau, obs)``: the Eq. (18) regulator's commanded CMG momentum rate ``(N, 3)``
+        (N m) toward the intermediate target, and the decoded observations."""
         obs = decode_observation(observation)
         e = obs["error_quaternion"] / np.linalg.norm(obs["error_quaternion"], axis=-1)[:, None]
         sigma, omega = obs["gimbal_angles"], obs["omega"]
-        cluster = self.config.cluster
         # Target frame: the body is at conj(e), the target at the identity; the
         # intermediate target sits at conj(e) (x) e' on the way.
         q_body = physics.quaternion_conjugate(e)
@@ -145,7 +146,7 @@ class RegulatorPolicy(BatchedPolicy):
         tau = tracking_torque(
             q_body,
             omega,
-            physics.cmg_momentum(sigma, cluster),
+            physics.cmg_momentum(sigma, self.config.cluster),
             q_ref,
             zero,
             zero,
@@ -153,7 +154,13 @@ class RegulatorPolicy(BatchedPolicy):
             k=self.k,
             k1=self.k1,
         )  # Eq. (18)
-        return self.law(sigma, tau, cluster, time=obs["time"], **self.steering_params).gimbal_rates
+        return tau, obs
+
+    def act(self, observation: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
+        tau, obs = self.torque(observation)
+        law = self.law(obs["gimbal_angles"], tau, self.config.cluster, time=obs["time"],
+                       **self.steering_params)  # fmt: skip
+        return law.gimbal_rates
 
 
 class ConstantTorquePolicy(BatchedPolicy):

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -62,6 +62,9 @@ class SlewConfig:
     integrator cannot follow (:data:`MAX_GIMBAL_TURN_PER_SUBSTEP`,
     :data:`MAX_BODY_TURN_PER_SUBSTEP`), which would otherwise turn into NaN later.
     """
+
+    version = 0
+    """The env version whose rules (observation, reward) this config holds (not an argument)."""
 
     scenario: str = "paper"
     spacecraft: Spacecraft = field(default_factory=Spacecraft)
@@ -297,6 +300,60 @@ class SlewConfig:
         return InitialCondition(**values)
 
 
+@dataclass(frozen=True, eq=False)
+class SlewConfigV1(SlewConfig):
+    """The constructor arguments of CMGSlew-v1, validated (see :class:`cmg_gym.env.CMGSlewV1Env`).
+
+    The v0 arguments with v1's defaults where v1 gives them another meaning
+    (``singularity_threshold`` is the ``m`` at which the singularity term is half its
+    weight; ``body_rate_scale`` the rate at which the rest term's logarithm turns),
+    and the v1 reward's own weights and scales.
+    """
+
+    version = 1
+
+    singularity_threshold: float = 0.1
+    body_rate_weight: float = 0.5
+    body_rate_scale: float = 1e-4
+    attitude_scale_deg: float = 0.01
+    near_target_deg: float = 5.0
+    gimbal_return_weight: float = 0.5
+    gimbal_return_scale_deg: float = 0.5
+    smoothness_weight: float = 0.05
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name, zero in (
+            ("attitude_scale_deg", False),
+            ("near_target_deg", False),
+            ("gimbal_return_weight", True),
+            ("gimbal_return_scale_deg", False),
+            ("smoothness_weight", True),
+        ):
+            object.__setattr__(self, name, _positive(name, getattr(self, name), allow_zero=zero))
+
+    @property
+    def observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) of the 32-entry v1 observation; see the env docstring."""
+        low0, high0 = super().observation_bounds
+        extra = L.OBS_V1.size - L.OBS_SIZE
+        low = np.concatenate([low0, -np.ones(extra, dtype=np.float32)])
+        high = np.concatenate([high0, np.ones(extra, dtype=np.float32)])
+        return low, high
+
+
+def make_config(cls: type[SlewConfig], kwargs: dict[str, Any]) -> SlewConfig:
+    """``cls(**kwargs)`` with an unknown argument named in a ``ValueError`` (not a
+    ``TypeError`` from the dataclass)."""
+    known = {f.name for f in fields(cls)}
+    unknown = [k for k in kwargs if k not in known]
+    if unknown:
+        raise ValueError(
+            f"unknown argument(s) {unknown!r} for {cls.__name__}; known: {', '.join(sorted(known))}"
+        )
+    return cls(**kwargs)
+
+
 class ConfigProperties:
     """The read-only properties both env shells derive from their ``config``."""
 
@@ -342,28 +399,34 @@ def check_actions(actions: Any, shape: tuple[int, ...]) -> np.ndarray:
     return a
 
 
+OBSERVATION_SIZES = (L.OBS_SIZE, L.OBS_V1.size)
+"""Observation sizes of the CMGSlew versions; each starts with v0's 18 entries."""
+
+
 def observation_array(observation: Any, dtype: type) -> np.ndarray:
-    """CMGSlew-v0 observations as an array of ``dtype``, of shape (18,) or (N, 18) (what a
-    policy's ``predict`` takes); ``ValueError`` otherwise."""
+    """CMGSlew observations (v0's 18 entries or v1's 32) as an array of ``dtype``, of
+    shape (k,) or (N, k) (what a policy's ``predict`` takes); ``ValueError`` otherwise."""
     obs = np.asarray(observation, dtype=dtype)
-    if obs.shape[-1:] != (L.OBS_SIZE,) or obs.ndim not in (1, 2):
+    if obs.ndim not in (1, 2) or obs.shape[-1] not in OBSERVATION_SIZES:
         raise ValueError(
-            f"observation: expected shape ({L.OBS_SIZE},) or (N, {L.OBS_SIZE}), got {obs.shape}"
+            f"observation: expected shape (k,) or (N, k) with k in {OBSERVATION_SIZES}, "
+            f"got {obs.shape}"
         )
     return obs
 
 
 def decode_observation(obs: np.ndarray) -> dict[str, np.ndarray]:
-    """Split CMGSlew-v0 observations ``(..., 18)`` into named float64 parts.
+    """Split CMGSlew observations ``(..., 18)`` (v0) or ``(..., 32)`` (v1) into the named
+    float64 parts of v0's first 18 entries.
 
     Keys: ``error_quaternion`` (..., 4) = conj(q) (x) q_target; ``omega`` (..., 3);
     ``gimbal_angles`` (..., 4) in (-pi, pi] from the sin/cos pairs;
     ``singularity_measure`` (...); ``time`` and ``time_left`` (...) in s.
     """
     o = np.asarray(obs, dtype=np.float64)
-    if o.shape[-1:] != (L.OBS_SIZE,):
+    if o.ndim == 0 or o.shape[-1] not in OBSERVATION_SIZES:
         raise ValueError(
-            f"observation: expected last axis of size {L.OBS_SIZE}, got shape {o.shape}"
+            f"observation: expected a last axis of size {OBSERVATION_SIZES}, got shape {o.shape}"
         )
     return {
         "error_quaternion": o[..., L.OBS.error_quaternion],

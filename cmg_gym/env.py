@@ -11,7 +11,15 @@ from gymnasium import spaces
 from cmg_gym import kernel as K
 from cmg_gym import layout as L
 from cmg_gym import transition
-from cmg_gym.config import ConfigProperties, SlewConfig, check_actions, pack_states
+from cmg_gym.config import (
+    ConfigProperties,
+    SlewConfig,
+    SlewConfigV1,
+    check_actions,
+    check_seed,
+    make_config,
+    pack_states,
+)
 from cmg_gym.params import CMGCluster, Spacecraft
 
 
@@ -152,6 +160,7 @@ class CMGSlewEnv(ConfigProperties, gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 20}
+    config_class: type[SlewConfig] = SlewConfig
 
     def __init__(
         self,
@@ -161,11 +170,14 @@ class CMGSlewEnv(ConfigProperties, gym.Env):
         render_mode: str | None = None,
         **kwargs: Any,
     ) -> None:
-        self.config = SlewConfig(
-            scenario=scenario,
-            spacecraft=spacecraft if spacecraft is not None else Spacecraft(),
-            cluster=cluster if cluster is not None else CMGCluster(),
-            **kwargs,
+        self.config = make_config(
+            self.config_class,
+            {
+                "scenario": scenario,
+                "spacecraft": spacecraft if spacecraft is not None else Spacecraft(),
+                "cluster": cluster if cluster is not None else CMGCluster(),
+                **kwargs,
+            },
         )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
@@ -193,18 +205,29 @@ class CMGSlewEnv(ConfigProperties, gym.Env):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        # Options are checked in full before the generator is reseeded or drawn from.
+        # Options and seed are checked in full before the generator is reseeded or drawn from.
         checked = self.config.check_reset_options(options)
+        check_seed(seed)
         super().reset(seed=seed)
         ic = self.config.initial_condition(self.np_random, checked)
         x, qt = pack_states([ic])
         y, obs = K.measure(x, qt, np.zeros(1), model=self._model)
+        if self.config.version == 1:
+            self._sigma0 = x[:, L.SIGMA].copy()
+            self._prev = np.zeros((1, 4))
+            f = transition.v1_features(self.config, y, self._sigma0)
+            obs = transition.v1_observation(self.config, y, obs, f, self._prev)
         self._x, self._qt, self._t, self._steps = x, qt, 0.0, 0
         self._row = y[0]
         self._obs = obs[0]
         if self.render_mode == "human":
             self.render()
-        return obs[0], transition.info(y[0], 0.0, transition.reset_terms(self.config, y[0]))
+        if self.config.version == 1:
+            terms = transition.reset_terms(self.config, y, self._sigma0)
+            terms = {k: v[0] for k, v in terms.items()}
+        else:
+            terms = transition.reset_terms(self.config, y[0])
+        return obs[0], transition.info(y[0], 0.0, terms)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._x is None:
@@ -219,8 +242,19 @@ class CMGSlewEnv(ConfigProperties, gym.Env):
         )
         row = y[0]
         self._x_spare, self._x = self._x, x_new
+        if self.config.version == 1:
+            applied = np.clip(a[None, :], -1.0, 1.0).astype(np.float64)
+            f = transition.v1_features(self.config, y, self._sigma0)
+            out = transition.v1_outcome(self.config, y, f, steps, applied, self._prev)
+            obs = transition.v1_observation(self.config, y, obs, f, applied)
+            self._prev = applied
+            out = transition.Outcome(
+                out.reward[0], out.terminated[0], out.truncated,
+                {k: v[0] for k, v in out.reward_terms.items()},
+            )  # fmt: skip
+        else:
+            out = transition.outcome(self.config, row, steps)
         self._t, self._steps, self._row, self._obs = t, steps, row, obs[0]
-        out = transition.outcome(self.config, row, steps)
         info = transition.info(row, t, out.reward_terms)
         terminated, truncated = bool(out.terminated), bool(out.truncated)
         if terminated or truncated:
@@ -248,3 +282,104 @@ class CMGSlewEnv(ConfigProperties, gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+class CMGSlewV1Env(CMGSlewEnv):
+    r"""``CMGSlew-v1``: the same slews, with an observation and a reward for precision,
+    rest, singularity margin, repeatability and smooth gimbal motion.
+
+    ## Description
+
+    The dynamics, scenarios, reset options, action and episode end are those of
+    ``CMGSlew-v0`` (:class:`CMGSlewEnv`). What changes is what the agent sees and what
+    it is paid for. v0's reward stops pulling near zero error (``-theta / pi`` has
+    the same small slope everywhere, swamped by the other terms near the target:
+    agents settled at fixed 0.14-0.28 deg biases), ignores where the gimbals end
+    (agents drifted hundreds of degrees) and is indifferent to ``m`` above 0.5
+    (agents rode close to singular states). v1 measures the attitude error, the
+    body rate and the gimbal offset on logarithmic scales that keep pulling all the
+    way to zero, pays for singularity margin over the whole range of ``m``, asks for
+    the gimbals back where the episode started once on target (the paper's null
+    motion, Eq. 19, does that for the reference), and for smooth, economical
+    gimbal motion.
+
+    ## Action Space
+
+    ``Box(-1, 1, (4,), float32)``, normalized gimbal rates, as in v0.
+
+    ## Observation Space
+
+    ``Box(low, high, (32,), float32)``; entries 0-17 are v0's observation, so every
+    policy written for v0 reads them unchanged (``cmg_gym.layout.OBS_V1``):
+
+    | Index | Observation                                              | Min    | Max             |
+    |-------|----------------------------------------------------------|--------|-----------------|
+    | 0-17  | v0's observation (error quaternion, body rate, sin/cos of the gimbal angles, ``m``, time, time left) | as v0 | as v0 |
+    | 18-20 | error rotation vector, log-scaled: ``axis(e) * L(theta, attitude_scale_deg, 180 deg)`` | -1 | 1 |
+    | 21-23 | body rate, log-scaled: ``omega / abs(omega) * L(abs(omega), body_rate_scale, omega_bound)`` | -1 | 1 |
+    | 24-27 | gimbal offset from the episode's start, ``wrap(sigma - sigma_0) / pi`` | -1 | 1 |
+    | 28-31 | the previous step's (clipped) action, 0 after a reset   | -1     | 1               |
+
+    with ``L(x, s, top) = log(1 + x / s) / log(1 + top / s)``: 0 at 0, 1 at ``top``,
+    and steep near 0, so a 0.01 deg error reads 0.08 (``attitude_scale_deg = 0.01``)
+    where the error quaternion's vector part reads 9e-5.
+
+    ## Rewards
+
+    Per step, the sum of six terms, each <= 0 and at most its weight in size, in
+    ``info["reward_terms"]``; ``theta`` is the attitude error, ``near =
+    exp(-theta / near_target_deg)`` (1 on target, 0.007 at 5 ``near_target_deg``):
+
+    | Term | Value | Default |
+    |------|-------|---------|
+    | ``attitude`` | ``-attitude_weight * L(theta, attitude_scale_deg, 180 deg)`` | 1.0, scale 0.01 deg |
+    | ``body_rate`` | ``-body_rate_weight * near * L(abs(omega), body_rate_scale, omega_bound)`` | 0.5, scale 1e-4 rad/s |
+    | ``singularity`` | ``-singularity_weight * m_s / (m + m_s)``, ``m_s = singularity_threshold`` | 0.5, ``m_s`` 0.1 |
+    | ``gimbal_return`` | ``-gimbal_return_weight * near * L(abs(wrap(sigma - sigma_0)), gimbal_return_scale_deg, 360 deg)`` | 0.5, scale 0.5 deg |
+    | ``effort`` | ``-effort_weight * mean(a^2)`` | 0.01 |
+    | ``smoothness`` | ``-smoothness_weight * mean((a - a_prev)^2) / 4`` | 0.05 |
+
+    The singularity term falls smoothly over all of ``m``: half its weight at
+    ``m = m_s``, a ninth at ``m = 0.8`` (a v0 agent sees no difference between
+    ``m = 0.5`` and ``m = 0.9``). The rest and gimbal-return terms apply near the
+    target only, so the slew itself may move the gimbals and the body freely. With
+    ``terminate_on_singularity`` set, the ``termination`` term is
+    ``-singularity_penalty`` on the terminating step and 0 otherwise, as in v0.
+    Each term's weight is a constructor argument; ``docs/training.md`` shows what
+    removing each does to trained agents.
+
+    ## Starting State, Episode End, success
+
+    As v0 (``info["is_success"]``: final error <= ``success_attitude_deg`` and
+    ``abs(omega) <= success_rate``).
+
+    ## Arguments
+
+    Those of v0, with v1's meaning and defaults where they differ, plus v1's own:
+
+    | Keyword | Type | Default | Meaning |
+    |---------|------|---------|---------|
+    | ``singularity_threshold`` | float | 0.1 | ``m_s``: the singularity term is half its weight at ``m = m_s`` |
+    | ``body_rate_weight`` | float | 0.5 | weight of the rest term |
+    | ``body_rate_scale`` | float | 1e-4 | rad/s where the rest term's logarithm turns |
+    | ``attitude_scale_deg`` | float | 0.01 | deg where the attitude term's logarithm turns |
+    | ``near_target_deg`` | float | 5.0 | error (deg) over which ``near`` falls by ``e`` |
+    | ``gimbal_return_weight`` | float | 0.5 | weight of the gimbal-return term |
+    | ``gimbal_return_scale_deg`` | float | 0.5 | deg where its logarithm turns |
+    | ``smoothness_weight`` | float | 0.05 | weight of the action-change term |
+
+    ## Vectorized environment
+
+    ``gymnasium.make_vec("CMGSlew-v1", num_envs=N)`` returns
+    :class:`cmg_gym.vector_env.CMGSlewV1VectorEnv` (the same kernel and the same
+    :mod:`cmg_gym.transition` functions); sub-env ``i`` reset with ``seed + i`` is this
+    env reset with that seed, bit for bit.
+
+    ## Version History
+
+    * v1: log-scaled precision, rest and gimbal-return terms; singularity margin over
+      all ``m``; smoothness; 32-entry observation.
+    * v0: initial version (:class:`CMGSlewEnv`).
+    """
+
+    config_class = SlewConfigV1

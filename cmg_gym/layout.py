@@ -74,6 +74,35 @@ OBS = ObservationLayout(
 """The CMGSlew-v0 observation (18 entries)."""
 OBS_SIZE = OBS.size
 
+
+class ObservationLayoutV1(NamedTuple):
+    """CMGSlew-v1's observation: the v0 observation in its first 18 entries, then
+    features that resolve small errors and what the v1 reward depends on."""
+
+    error_quaternion: slice
+    omega: slice
+    sin_sigma: slice
+    cos_sigma: slice
+    singularity_measure: int
+    time: int
+    time_left: int
+    error_log: slice
+    rate_log: slice
+    gimbal_offset: slice
+    previous_action: slice
+    size: int
+
+
+OBS_V1 = ObservationLayoutV1(
+    *OBS[:-1],
+    error_log=slice(18, 21),
+    rate_log=slice(21, 24),
+    gimbal_offset=slice(24, 28),
+    previous_action=slice(28, 32),
+    size=32,
+)
+"""The CMGSlew-v1 observation (32 entries; the first 18 are :data:`OBS`)."""
+
 # -- shared parameters p (built by cmg_gym.config.SlewConfig) ---------------------
 P_DT, P_MAX_RATE, P_HORIZON, P_OMEGA_BOUND = 0, 1, 2, 3
 P_W_ATT, P_W_SING, P_M_SAFE, P_W_EFFORT, P_W_RATE, P_RATE_SCALE = 4, 5, 6, 7, 8, 9

@@ -60,10 +60,19 @@ def outcome(config: SlewConfig, y: np.ndarray, steps: Any) -> Outcome:
     return Outcome(reward, terminated, truncated, terms)
 
 
-def reset_terms(config: SlewConfig, y: np.ndarray) -> dict[str, np.ndarray]:
-    """The reward terms reported at a reset: the kernel's terms of the initial state at
-    zero action, and a zero ``termination`` term where that term exists."""
-    terms = {name: y[..., col] for col, name in _TERMS}
+def reset_terms(
+    config: SlewConfig, y: np.ndarray, sigma0: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
+    """The reward terms reported at a reset: the terms of the initial state at zero
+    action (v1: with ``sigma0`` the initial gimbal angles ``(N, 4)``, so the gimbal
+    offset is 0), and a zero ``termination`` term where that term exists."""
+    if config.version == 1:
+        n = y.shape[0]
+        zeros = np.zeros((n, 4))
+        f = v1_features(config, y, y[:, L.SIGMA] if sigma0 is None else sigma0)
+        terms = v1_outcome(config, y, f, 0, zeros, zeros).reward_terms
+    else:
+        terms = {name: y[..., col] for col, name in _TERMS}
     if config.terminate_on_singularity is not None:
         terms["termination"] = np.zeros(y.shape[:-1])[()]
     return terms
@@ -100,3 +109,108 @@ def info(y: np.ndarray, time: Any, reward_terms: dict[str, np.ndarray]) -> dict[
         "attitude_error_deg": y[..., L.ERR_ANGLE] * _DEG,
         "reward_terms": reward_terms,
     }
+
+
+# -- CMGSlew-v1 -------------------------------------------------------------------
+
+V1_TERM_NAMES = ("attitude", "body_rate", "singularity", "gimbal_return", "effort", "smoothness")
+"""The v1 reward terms, each <= 0 (the env docstring gives their formulas)."""
+
+
+def _log_scale(x: np.ndarray, scale: float, top: float) -> np.ndarray:
+    """``log(1 + x / scale) / log(1 + top / scale)``: 0 at 0, 1 at ``top``, and a slope
+    ``1 / (scale log(1 + top / scale))`` at 0, so small values stay resolved (a linear
+    map to [0, 1] would put a 0.01 deg error at 6e-5)."""
+    return np.log1p(x / scale) / math.log1p(top / scale)
+
+
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """Angles wrapped to [-pi, pi)."""
+    return np.mod(angle + math.pi, 2.0 * math.pi) - math.pi
+
+
+class V1Features(NamedTuple):
+    """What the v1 observation and reward share, per env ``(N, ...)``."""
+
+    error_log: np.ndarray
+    """Error rotation vector direction times the log-scaled error angle ``(N, 3)``."""
+    rate_log: np.ndarray
+    """Body-rate direction times the log-scaled rate ``(N, 3)``."""
+    gimbal_offset: np.ndarray
+    """``wrap(sigma - sigma0)`` ``(N, 4)``, rad."""
+    near: np.ndarray
+    """``exp(-theta / near_target)`` ``(N,)``: 1 on target, ~0 far from it."""
+    attitude_log: np.ndarray
+    rate_log_norm: np.ndarray
+    offset_log: np.ndarray
+
+
+def v1_features(config: Any, y: np.ndarray, sigma0: np.ndarray) -> V1Features:
+    """The v1 features of kernel output ``y`` ``(N, 32)`` for episodes that started with
+    gimbal angles ``sigma0`` ``(N, 4)``."""
+    theta = y[:, L.ERR_ANGLE]
+    ev = y[:, L.ERR_Q][:, 1:]
+    ev_norm = np.sqrt(np.sum(ev * ev, axis=1))
+    att = _log_scale(theta, math.radians(config.attitude_scale_deg), math.pi)
+    axis = np.divide(ev, ev_norm[:, None], out=np.zeros_like(ev), where=ev_norm[:, None] > 0)
+    w = y[:, L.OMEGA]
+    w_norm = np.minimum(np.sqrt(np.sum(w * w, axis=1)), config.omega_bound)
+    rate = _log_scale(w_norm, config.body_rate_scale, config.omega_bound)
+    w_axis = np.divide(w, np.sqrt(np.sum(w * w, axis=1))[:, None], out=np.zeros_like(w),
+                       where=w_norm[:, None] > 0)  # fmt: skip
+    offset = wrap_angle(y[:, L.SIGMA] - sigma0)
+    off_norm = np.sqrt(np.sum(offset * offset, axis=1))
+    off = _log_scale(off_norm, math.radians(config.gimbal_return_scale_deg), 2.0 * math.pi)
+    near = np.exp(-theta / math.radians(config.near_target_deg))
+    return V1Features(axis * att[:, None], w_axis * rate[:, None], offset, near, att, rate, off)
+
+
+def v1_observation(
+    config: Any, y: np.ndarray, obs0: np.ndarray, f: V1Features, previous_action: np.ndarray
+) -> np.ndarray:
+    """The v1 observation ``(N, 32)`` float32: the kernel's v0 observation ``obs0``, then
+    the features (:data:`cmg_gym.layout.OBS_V1`)."""
+    out = np.empty((y.shape[0], L.OBS_V1.size), dtype=np.float32)
+    out[:, : L.OBS_SIZE] = obs0
+    out[:, L.OBS_V1.error_log] = f.error_log
+    out[:, L.OBS_V1.rate_log] = f.rate_log
+    out[:, L.OBS_V1.gimbal_offset] = f.gimbal_offset / math.pi
+    out[:, L.OBS_V1.previous_action] = previous_action
+    # float32 rounding may carry |x| <= 1 entries a hair past the bounds
+    np.clip(out[:, L.OBS_SIZE :], -1.0, 1.0, out=out[:, L.OBS_SIZE :])
+    return out
+
+
+def v1_outcome(
+    config: Any,
+    y: np.ndarray,
+    f: V1Features,
+    steps: Any,
+    action: np.ndarray,
+    previous_action: np.ndarray,
+) -> Outcome:
+    """The v1 reward terms (:data:`V1_TERM_NAMES`), termination and truncation of kernel
+    output ``y`` ``(N, 32)``; ``action`` is the step's clipped action ``(N, 4)``."""
+    m = y[:, L.MEASURE]
+    da = action - previous_action
+    terms = {
+        "attitude": -config.attitude_weight * f.attitude_log,
+        "body_rate": -config.body_rate_weight * f.near * f.rate_log_norm,
+        "singularity": -config.singularity_weight
+        * config.singularity_threshold
+        / (np.maximum(m, 0.0) + config.singularity_threshold),
+        "gimbal_return": -config.gimbal_return_weight * f.near * f.offset_log,
+        "effort": -config.effort_weight * np.mean(action * action, axis=1),
+        "smoothness": -config.smoothness_weight * 0.25 * np.mean(da * da, axis=1),
+    }
+    reward = sum(terms.values())
+    threshold = config.terminate_on_singularity
+    if threshold is None:
+        terminated = np.zeros(y.shape[0], dtype=bool)
+    else:
+        terminated = m < threshold
+        penalty = np.where(terminated, -config.singularity_penalty, 0.0)
+        terms["termination"] = penalty
+        reward = reward + penalty
+    truncated = np.asarray(steps) >= config.max_steps
+    return Outcome(reward, terminated, truncated, terms)

@@ -20,7 +20,15 @@ from gymnasium.vector.utils import batch_space
 from cmg_gym import kernel as K
 from cmg_gym import layout as L
 from cmg_gym import transition
-from cmg_gym.config import ConfigProperties, SlewConfig, check_actions, check_seed, pack_states
+from cmg_gym.config import (
+    ConfigProperties,
+    SlewConfig,
+    SlewConfigV1,
+    check_actions,
+    check_seed,
+    make_config,
+    pack_states,
+)
 from cmg_gym.params import CMGCluster, Spacecraft
 
 
@@ -41,6 +49,7 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
         "render_modes": [],
         "autoreset_mode": AutoresetMode.NEXT_STEP,
     }
+    config_class: type[SlewConfig] = SlewConfig
 
     def __init__(
         self,
@@ -64,11 +73,14 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
         if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
             raise ValueError(f"autoreset_mode: NEXT_STEP or SAME_STEP, got {mode}")
         self.metadata = {**self.metadata, "autoreset_mode": mode}
-        self.config = SlewConfig(
-            scenario=scenario,
-            spacecraft=spacecraft if spacecraft is not None else Spacecraft(),
-            cluster=cluster if cluster is not None else CMGCluster(),
-            **kwargs,
+        self.config = make_config(
+            self.config_class,
+            {
+                "scenario": scenario,
+                "spacecraft": spacecraft if spacecraft is not None else Spacecraft(),
+                "cluster": cluster if cluster is not None else CMGCluster(),
+                **kwargs,
+            },
         )
         self.num_envs = int(num_envs)
         self.render_mode = None
@@ -86,7 +98,10 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
         self._steps = np.zeros(n, dtype=np.int64)
         self._autoreset = np.zeros(n, dtype=bool)
         self._y = np.zeros((n, L.OUT_SIZE))
-        self._obs = np.zeros((n, L.OBS_SIZE), dtype=np.float32)
+        self._obs = np.zeros((n, len(low)), dtype=np.float32)
+        # v1: each episode's initial gimbal angles and the previous step's action
+        self._sigma0 = np.zeros((n, 4))
+        self._prev = np.zeros((n, 4))
         self._started = False
 
     @property
@@ -129,6 +144,11 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
             ]
         )
         y, obs = K.measure(x, qt, np.zeros(len(idx)), model=self._model)
+        if self.config.version == 1:
+            self._sigma0[idx] = x[:, L.SIGMA]
+            self._prev[idx] = 0.0
+            f = transition.v1_features(self.config, y, x[:, L.SIGMA])
+            obs = transition.v1_observation(self.config, y, obs, f, np.zeros((len(idx), 4)))
         self._x[idx], self._qt[idx], self._steps[idx] = x, qt, 0
         # Copy on write: earlier observations and infos handed out are views of these.
         self._y, self._obs = self._y.copy(), self._obs.copy()
@@ -163,6 +183,12 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
         x_new, y, obs = K.step(
             self._x, a, self._qt, steps * cfg.dt, model=self._model, out=self._x_spare
         )
+        if cfg.version == 1:
+            applied = np.clip(a, -1.0, 1.0).astype(np.float64)
+            f = transition.v1_features(cfg, y, self._sigma0)
+            out = transition.v1_outcome(cfg, y, f, steps, applied, self._prev)
+            obs = transition.v1_observation(cfg, y, obs, f, applied)
+            self._prev = applied
         mode = self.metadata["autoreset_mode"]
         restart = self._autoreset if mode == AutoresetMode.NEXT_STEP else None
         if restart is not None and restart.any():
@@ -171,7 +197,8 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
             y = np.where(keep[:, None], y, self._y)
             obs = np.where(keep[:, None], obs, self._obs)
             steps = np.where(keep, steps, 0)
-        out = transition.outcome(cfg, y, steps)
+        if cfg.version == 0:
+            out = transition.outcome(cfg, y, steps)
         rewards, terminated, truncated = out.reward.copy(), out.terminated, out.truncated
         if restart is not None and restart.any():
             rewards[restart] = 0.0
@@ -186,7 +213,8 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
         if restart is not None and restart.any():
             idx = np.flatnonzero(restart)
             self._reset_envs(idx)
-            for key, val in self._infos(self._y[idx], self._steps[idx]).items():
+            reset_info = self._infos(self._y[idx], self._steps[idx], sigma0=self._sigma0[idx])
+            for key, val in reset_info.items():
                 if isinstance(val, dict):
                     for k2, v2 in val.items():
                         infos[key][k2][idx] = v2
@@ -214,9 +242,11 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
         steps: np.ndarray,
         done: np.ndarray | None = None,
         reward_terms: dict[str, np.ndarray] | None = None,
+        sigma0: np.ndarray | None = None,
     ) -> dict[str, Any]:
         if reward_terms is None:  # a reset
-            reward_terms = transition.reset_terms(self.config, y)
+            sigma0 = self._sigma0 if sigma0 is None else sigma0
+            reward_terms = transition.reset_terms(self.config, y, sigma0)
         else:
             reward_terms = dict(reward_terms)  # the restart rows are written below
         infos = transition.info(y, steps * self.config.dt, reward_terms)
@@ -227,3 +257,10 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
 
     def close_extras(self, **kwargs: Any) -> None:
         self._started = False
+
+
+class CMGSlewV1VectorEnv(CMGSlewVectorEnv):
+    """``num_envs`` CMGSlew-v1 spacecraft stepped together; see :class:`cmg_gym.env.CMGSlewV1Env`
+    (the same keyword arguments, plus those of :class:`CMGSlewVectorEnv`)."""
+
+    config_class = SlewConfigV1

@@ -1,0 +1,319 @@
+"""``CMGSteering-v0``: learn only the steering. A classical attitude law sets the torque;
+the agent chooses the null motion.
+
+The paper's subject is steering: turning a torque demand into gimbal rates while
+keeping away from singular states. Here the Eq. (18) regulator of
+:class:`baselines.policies.RegulatorPolicy` (saturated body rate) commands the CMG
+torque ``tau``, the pseudoinverse (Eq. 9) gives the minimum-norm rates ``p = C^+ tau``,
+and the agent adds a multiple of the unit null vector ``n_hat`` of ``C`` (Eqs. 10-11):
+``sigma_dot = p + s n_hat``. Null motion produces no torque (``C n_hat = 0``), so the
+commanded torque is met exactly whatever the agent does; what the agent decides is
+where the gimbals go: away from singular states, and back to where they started.
+
+Both shells (:class:`CMGSteeringEnv`, :class:`CMGSteeringVectorEnv`) wrap the
+CMGSlew-v1 envs (same physics, same reward) and share :class:`SteeringLaw`'s batched
+functions, so sub-env ``i`` reset with ``seed + i`` is the single env with that seed.
+Registered by ``import baselines``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from baselines.policies import RegulatorPolicy
+from baselines.steering import limit_gimbal_rates, pseudoinverse_rates
+from cmg_gym import physics
+from cmg_gym.config import SlewConfigV1, real_number
+from cmg_gym.env import CMGSlewV1Env
+from cmg_gym.layout import OBS_V1
+from cmg_gym.vector_env import CMGSlewV1VectorEnv
+
+OBS_SIZE = OBS_V1.size + 13
+"""The v1 observation, then ``n_hat`` (4), ``dm/ds`` along it (1), ``p / max_rate`` (4),
+``tau / (h max_rate)`` (3), the previous null action (1)."""
+
+GRADIENT_BOUND = 8.0
+"""Bound of the observed directional derivative of ``m`` (its size stays below ~4)."""
+
+
+class SteeringCommand(NamedTuple):
+    """What the law commands at a batch of states, ``(N, ...)``."""
+
+    torque: np.ndarray
+    """Eq. (18) CMG momentum rate (N m)."""
+    rates: np.ndarray
+    """``C^+ tau`` after the rate limit (rad/s)."""
+    null_vector: np.ndarray
+    """Unit null vector ``n_hat`` of ``C`` (0 at a singular state)."""
+    lower: np.ndarray
+    """Smallest null-motion amount ``s`` (rad/s) keeping every gimbal within its rate limit."""
+    upper: np.ndarray
+    """Largest such ``s``."""
+    measure_slope: np.ndarray
+    """``grad m . n_hat``: how fast ``m`` changes per unit of ``s`` (1/rad)."""
+
+
+class SteeringLaw:
+    """The torque law and the null-motion geometry of the steering task (batched)."""
+
+    def __init__(self, config: SlewConfigV1, max_null_rate: float) -> None:
+        self.config = config
+        self.regulator = RegulatorPolicy(config, "pinv")
+        self.max_rate = config.cluster.max_gimbal_rate
+        self.max_null_rate = max_null_rate
+
+    def command(self, observation: np.ndarray) -> SteeringCommand:
+        """The law's command at observed states ``(N, 32)``."""
+        tau, obs = self.regulator.torque(observation)
+        sigma = obs["gimbal_angles"]
+        cluster = self.config.cluster
+        c = physics.cmg_jacobian(sigma, cluster)
+        try:
+            p = pseudoinverse_rates(c, tau)  # Eq. (9)
+        except np.linalg.LinAlgError:  # an exactly singular C: least squares instead
+            p = np.einsum("nij,nj->ni", np.linalg.pinv(c), tau)
+        p = limit_gimbal_rates(p, self.max_rate)
+        n = physics.null_vector(c)
+        norm = np.linalg.norm(n, axis=-1, keepdims=True)
+        n_hat = np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+        # |p_i + s n_i| <= max_rate for every gimbal: an interval of s that holds 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a = (-self.max_rate - p) / n_hat
+            b = (self.max_rate - p) / n_hat
+        lo = np.where(n_hat > 0, a, np.where(n_hat < 0, b, -np.inf)).max(axis=-1)
+        hi = np.where(n_hat > 0, b, np.where(n_hat < 0, a, np.inf)).min(axis=-1)
+        lo = np.minimum(np.maximum(lo, -self.max_null_rate), 0.0)
+        hi = np.maximum(np.minimum(hi, self.max_null_rate), 0.0)
+        grad = physics.singularity_gradient(sigma, cluster.pyramid_angle)
+        slope = np.sum(grad * n_hat, axis=-1)
+        return SteeringCommand(tau, p, n_hat, lo, hi, slope)
+
+    def rates(self, command: SteeringCommand, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(gimbal rates (N, 4), applied s (N,))`` for agent actions ``(N, 1)`` in [-1, 1]."""
+        s = np.clip(np.asarray(action, dtype=np.float64)[:, 0], -1.0, 1.0) * self.max_null_rate
+        s = np.clip(s, command.lower, command.upper)
+        return command.rates + s[:, None] * command.null_vector, s
+
+    def observation(
+        self, obs_v1: np.ndarray, command: SteeringCommand, previous: np.ndarray
+    ) -> np.ndarray:
+        """The steering observation ``(N, OBS_SIZE)`` float32."""
+        h = self.config.cluster.wheel_momentum
+        parts = [
+            obs_v1,
+            command.null_vector,
+            np.clip(command.measure_slope, -GRADIENT_BOUND, GRADIENT_BOUND)[:, None],
+            command.rates / self.max_rate,
+            np.clip(command.torque / (h * self.max_rate), -4.0, 4.0),
+            previous[:, None],
+        ]
+        return np.concatenate(parts, axis=-1).astype(np.float32)
+
+
+def _bounds(config: SlewConfigV1) -> tuple[np.ndarray, np.ndarray]:
+    low0, high0 = config.observation_bounds
+    low = np.concatenate([low0, -np.ones(4), [-GRADIENT_BOUND], -np.ones(4), -4 * np.ones(3), [-1]])
+    high = np.concatenate([high0, np.ones(4), [GRADIENT_BOUND], np.ones(4), 4 * np.ones(3), [1]])
+    return low.astype(np.float32), high.astype(np.float32)
+
+
+def _max_null_rate(value: object) -> float:
+    v = real_number(value, "max_null_rate")
+    if v <= 0:
+        raise ValueError(f"max_null_rate: must be > 0 rad/s, got {value!r}")
+    return v
+
+
+def _extra_info(
+    info: dict[str, Any], command: SteeringCommand, s: np.ndarray, single: bool
+) -> None:
+    pick = (lambda v: v[0]) if single else (lambda v: v)
+    info["commanded_torque"] = pick(command.torque)
+    info["null_motion"] = pick(s) if not single else float(s[0])
+
+
+class CMGSteeringEnv(gym.Env):
+    r"""Steering only: the Eq. (18) regulator commands the torque, the agent the null motion.
+
+    ## Description
+
+    The spacecraft, scenarios and reward are those of ``CMGSlew-v1``
+    (:class:`cmg_gym.env.CMGSlewV1Env`). Each step the Eq. (18) regulator toward the
+    episode's target (the body rate saturated at 0.35 of the cluster's momentum
+    capacity: :class:`baselines.policies.RegulatorPolicy`) commands a CMG torque
+    ``tau``; the pseudoinverse gives ``p = C^+ tau`` (rate-limited as the ``pinv``
+    law is); the agent's action ``a`` sets the null motion ``s n_hat`` with ``s = a *
+    max_null_rate``, ``n_hat`` the unit null vector of ``C``. ``s`` is clipped to the
+    interval that keeps every gimbal within ``max_gimbal_rate``, so the gimbal rates
+    ``p + s n_hat`` produce exactly the torque ``C p`` of the ``pinv`` law, whatever
+    the action (``info["commanded_torque"]``).
+
+    ## Action Space
+
+    ``Box(-1, 1, (1,), float32)``: the null-motion amount, in units of ``max_null_rate``.
+
+    ## Observation Space
+
+    ``Box(low, high, (45,), float32)``:
+
+    | Index | Observation | Min | Max |
+    |-------|-------------|-----|-----|
+    | 0-31 | the CMGSlew-v1 observation | as v1 | as v1 |
+    | 32-35 | unit null vector ``n_hat`` of ``C`` at this state | -1 | 1 |
+    | 36 | ``grad(m) . n_hat``, the change of ``m`` per rad of null motion | -8 | 8 |
+    | 37-40 | ``p / max_gimbal_rate``, the law's minimum-norm rates | -1 | 1 |
+    | 41-43 | ``tau / (h max_gimbal_rate)``, the commanded torque | -4 | 4 |
+    | 44 | the previous action | -1 | 1 |
+
+    ## Rewards, Starting State, Episode End
+
+    As ``CMGSlew-v1`` (the agent moves ``m``, the gimbal offset and the effort terms;
+    the attitude terms follow the law). Default scenario ``"random"``.
+
+    ## Arguments
+
+    Those of ``CMGSlew-v1`` (default ``scenario="random"``) and ``max_null_rate``
+    (float, default 0.5 rad/s: the null rate of an action of 1).
+
+    ## Vectorized environment
+
+    ``gymnasium.make_vec("CMGSteering-v0", num_envs=N)`` returns
+    :class:`CMGSteeringVectorEnv` over ``CMGSlew-v1``'s batched twin.
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    metadata = {"render_modes": [], "render_fps": 20}
+
+    def __init__(self, scenario: str = "random", max_null_rate: float = 0.5, **kwargs: Any):
+        self.inner = CMGSlewV1Env(scenario=scenario, **kwargs)
+        self.config = self.inner.config
+        self.law = SteeringLaw(self.config, _max_null_rate(max_null_rate))
+        low, high = _bounds(self.config)
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.render_mode = None
+        self._command: SteeringCommand | None = None
+        self._previous = np.zeros(1)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        obs, info = self.inner.reset(seed=seed, options=options)
+        super().reset(seed=seed)
+        self._previous = np.zeros(1)
+        self._command = self.law.command(obs[None, :])
+        return self.law.observation(obs[None, :], self._command, self._previous)[0], info
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._command is None:
+            raise RuntimeError("step: call reset() before step()")
+        a = _check_action(action, (1,))[None, :]
+        rates, s = self.law.rates(self._command, a)
+        obs, reward, terminated, truncated, info = self.inner.step(
+            (rates[0] / self.law.max_rate).astype(np.float64)
+        )
+        _extra_info(info, self._command, s, single=True)
+        self._previous = np.clip(a[:, 0], -1.0, 1.0).astype(np.float64)
+        self._command = self.law.command(obs[None, :])
+        return (
+            self.law.observation(obs[None, :], self._command, self._previous)[0],
+            reward,
+            terminated,
+            truncated,
+            info,
+        )
+
+
+def _check_action(action: Any, shape: tuple[int, ...]) -> np.ndarray:
+    a = np.asarray(action)
+    if a.dtype.kind not in "fiu":
+        raise ValueError(f"action: expected real numbers, got {action!r}")
+    a = a.astype(np.float64)
+    if a.shape != shape:
+        raise ValueError(f"action: expected shape {shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"action: must be finite, got {a.tolist()}")
+    return a
+
+
+class CMGSteeringVectorEnv(VectorEnv):
+    """``num_envs`` CMGSteering-v0 envs stepped together (see :class:`CMGSteeringEnv`),
+    over :class:`cmg_gym.vector_env.CMGSlewV1VectorEnv` (``autoreset_mode`` as there)."""
+
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        scenario: str = "random",
+        max_null_rate: float = 0.5,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        **kwargs: Any,
+    ) -> None:
+        self.inner = CMGSlewV1VectorEnv(
+            num_envs=num_envs, scenario=scenario, autoreset_mode=autoreset_mode, **kwargs
+        )
+        self.metadata = {**self.metadata, "autoreset_mode": self.inner.metadata["autoreset_mode"]}
+        self.config = self.inner.config
+        self.num_envs = self.inner.num_envs
+        self.law = SteeringLaw(self.config, _max_null_rate(max_null_rate))
+        low, high = _bounds(self.config)
+        self.single_observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.single_action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.render_mode = None
+        self._command: SteeringCommand | None = None
+        self._previous = np.zeros(self.num_envs)
+        self._ended = np.zeros(self.num_envs, dtype=bool)  # NEXT_STEP: reset on the next step
+
+    def reset(
+        self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        obs, info = self.inner.reset(seed=seed, options=options)
+        mask = None if not options else options.get("reset_mask")
+        idx = slice(None) if mask is None else np.asarray(mask, dtype=bool)
+        self._previous[idx] = 0.0
+        self._ended[idx] = False
+        self._command = self.law.command(obs)
+        return self.law.observation(obs, self._command, self._previous), info
+
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        if self._command is None:
+            raise RuntimeError("step: call reset() before step()")
+        a = _check_action(actions, (self.num_envs, 1))
+        rates, s = self.law.rates(self._command, a)
+        restart = self._ended  # NEXT_STEP: these envs reset now and ignore the action
+        obs, rewards, terminated, truncated, info = self.inner.step(rates / self.law.max_rate)
+        if self.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP:
+            self._ended = terminated | truncated
+        _extra_info(info, self._command, s, single=False)
+        self._previous = np.where(restart, 0.0, np.clip(a[:, 0], -1.0, 1.0))
+        if "final_obs" in info:  # SAME_STEP: the ended envs already show their next episode
+            self._previous[info["_final_obs"]] = 0.0
+            final = info["final_obs"]
+            info["final_obs"] = self.law.observation(
+                final, self.law.command(final), np.clip(a[:, 0], -1.0, 1.0)
+            )
+        self._command = self.law.command(obs)
+        return (
+            self.law.observation(obs, self._command, self._previous),
+            rewards,
+            terminated,
+            truncated,
+            info,
+        )
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self.inner.close()

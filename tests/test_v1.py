@@ -1,0 +1,215 @@
+"""CMGSlew-v1 and CMGSteering-v0: Gymnasium's checker, determinism, batched == single, each
+reward term's sign and scale, and the steering env's exact torque."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import baselines  # noqa: F401  (registers CMGSteering-v0)
+import cmg_gym  # noqa: F401
+from baselines.policies import RegulatorPolicy
+from baselines.steering import limit_gimbal_rates, pseudoinverse_rates
+from cmg_gym import kernel as K
+from cmg_gym import layout as L
+from cmg_gym import physics, transition
+from cmg_gym.config import SlewConfigV1
+
+
+@pytest.mark.parametrize(
+    "env_id, scenario",
+    [("CMGSlew-v1", "paper"), ("CMGSlew-v1", "random"), ("CMGSteering-v0", "random")],
+)
+def test_check_env_passes_without_warnings(env_id: str, scenario: str) -> None:
+    env = gym.make(env_id, scenario=scenario)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped, skip_render_check=True)
+    assert [str(w.message) for w in caught] == []
+
+
+def _rollout(env_id: str, seed: int, steps: int, **kwargs) -> list[tuple]:
+    env = gym.make(env_id, **kwargs)
+    rng = np.random.default_rng(seed)
+    obs, info = env.reset(seed=seed)
+    out = [(obs, 0.0, info["quaternion"])]
+    for _ in range(steps):
+        action = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
+        obs, r, term, trunc, info = env.step(action)
+        out.append((obs, r, info["quaternion"]))
+        if term or trunc:
+            break
+    return out
+
+
+@pytest.mark.parametrize("env_id", ["CMGSlew-v1", "CMGSteering-v0"])
+def test_same_seed_same_episode(env_id: str) -> None:
+    a = _rollout(env_id, 3, 60, scenario="random")
+    b = _rollout(env_id, 3, 60, scenario="random")
+    c = _rollout(env_id, 4, 60, scenario="random")
+    for (oa, ra, qa), (ob, rb, qb) in zip(a, b, strict=True):
+        np.testing.assert_array_equal(oa, ob)
+        assert ra == rb
+        np.testing.assert_array_equal(qa, qb)
+    assert not np.array_equal(a[1][0], c[1][0])
+
+
+def _batched_vs_single(env_id: str, n: int, steps: int, seed: int, exact: bool, **kwargs) -> None:
+    rng = np.random.default_rng(seed)
+    envs = gym.make_vec(env_id, num_envs=n, **kwargs)
+    singles = [gym.make(env_id, **kwargs).unwrapped for _ in range(n)]
+    obs, info = envs.reset(seed=seed)
+    firsts = [e.reset(seed=seed + i) for i, e in enumerate(singles)]
+    shape = envs.single_action_space.shape
+    check = np.testing.assert_array_equal if exact else (
+        lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
+    )  # fmt: skip
+    for i in range(n):
+        check(obs[i], firsts[i][0])
+    ended = np.zeros(n, dtype=bool)
+    resets = 0
+    for _ in range(steps):
+        actions = rng.uniform(-1.2, 1.2, (n, *shape)).astype(np.float32)
+        obs, rewards, term, trunc, info = envs.step(actions)
+        for i, e in enumerate(singles):
+            if ended[i]:  # NEXT_STEP autoreset: this step starts the next episode
+                o, inf = e.reset()
+                r, te, tr = 0.0, False, False
+                resets += 1
+            else:
+                o, r, te, tr, inf = e.step(actions[i])
+            check(obs[i], o)
+            check(rewards[i], r)
+            check(info["quaternion"][i], inf["quaternion"])
+            for name, v in inf["reward_terms"].items():
+                check(info["reward_terms"][name][i], v)
+            assert (term[i], trunc[i]) == (te, tr)
+        ended = term | trunc
+    assert resets > 0
+
+
+def test_v1_batched_equals_single_envs_bit_for_bit() -> None:
+    _batched_vs_single("CMGSlew-v1", 5, 45, 11, exact=True, scenario="random", horizon=20.0)
+
+
+def test_steering_batched_equals_single_envs() -> None:
+    # The regulator's small matrix products go through BLAS, whose results may differ in
+    # the last bit with the batch size: equal to 1e-9, not to the bit.
+    _batched_vs_single("CMGSteering-v0", 4, 45, 12, exact=False, horizon=20.0)
+
+
+def _y(sigma: np.ndarray, q: np.ndarray, omega: np.ndarray | None = None) -> np.ndarray:
+    """Kernel output rows at states with these gimbal angles and attitudes (target: identity)."""
+    n = sigma.shape[0]
+    omega = np.zeros((n, 3)) if omega is None else omega
+    x = np.concatenate([q, omega, sigma], axis=1)
+    qt = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+    return K.measure(x, qt, np.zeros(n), model=SlewConfigV1().kernel_model)[0]
+
+
+def _terms(y: np.ndarray, sigma0: np.ndarray, action=None, previous=None) -> dict:
+    cfg = SlewConfigV1()
+    n = y.shape[0]
+    action = np.zeros((n, 4)) if action is None else action
+    previous = np.zeros((n, 4)) if previous is None else previous
+    f = transition.v1_features(cfg, y, sigma0)
+    return transition.v1_outcome(cfg, y, f, 1, action, previous).reward_terms
+
+
+def _yaw(deg: np.ndarray) -> np.ndarray:
+    return physics.euler321_to_quaternion(np.stack([np.radians(deg), 0 * deg, 0 * deg], -1))
+
+
+def test_v1_reward_terms_have_their_documented_sign_and_scale() -> None:
+    cfg = SlewConfigV1()
+    zero = np.zeros((4, 4))
+    # More attitude error, others equal: a lower attitude term; L is 0 at 0 and 1 at 180 deg.
+    errors = np.array([0.0, 0.01, 1.0, 180.0])
+    t = _terms(_y(zero, _yaw(errors)), zero)
+    assert np.all(np.diff(t["attitude"]) < 0)
+    np.testing.assert_allclose(t["attitude"][[0, 3]], [0.0, -cfg.attitude_weight], atol=1e-9)
+    # the log scale keeps pulling near zero: 0.01 deg costs log(2)/log(1 + 18000) of the weight
+    expected = -math.log(2.0) / math.log1p(180.0 / cfg.attitude_scale_deg)
+    assert t["attitude"][1] == pytest.approx(expected, rel=1e-6)
+    # Lower m, others equal: a lower singularity term, half the weight at m = m_s.
+    sigma = np.array(
+        [[0.0] * 4, [0.5, -0.5, 0.5, -0.5], [1.2, -1.2, 1.2, -1.2], [-1.5707963, 0, 1.5707963, 0]]
+    )
+    q = _yaw(np.zeros(4))
+    y = _y(sigma, q)
+    m = y[:, L.MEASURE]
+    t = _terms(y, sigma)
+    order = np.argsort(m)
+    assert np.all(np.diff(t["singularity"][order]) >= 0) and m.min() < 1e-6
+    ms = cfg.singularity_threshold
+    np.testing.assert_allclose(t["singularity"], -cfg.singularity_weight * ms / (m + ms))
+    # More gimbal drift from the start, on target: a lower gimbal-return term; off target
+    # (near -> 0) it does not count.
+    drift = np.array([[0.0] * 4, [0.01, 0, 0, 0], [0.2, 0, 0, 0], [1.0, -1.0, 0.5, 0]])
+    t = _terms(_y(drift, q), zero)
+    assert t["gimbal_return"][0] == 0.0 and np.all(np.diff(t["gimbal_return"]) < 0)
+    far = _terms(_y(drift, _yaw(np.full(4, 90.0))), zero)
+    assert np.all(np.abs(far["gimbal_return"]) < 1e-6 * cfg.gimbal_return_weight)
+    # A faster body, on target: a lower rest term.
+    omega = np.array([[0.0, 0, 0], [1e-5, 0, 0], [1e-3, 0, 0], [0.1, 0, 0]])
+    t = _terms(_y(zero, q, omega), zero)
+    assert t["body_rate"][0] == 0.0 and np.all(np.diff(t["body_rate"]) < 0)
+    # Effort and smoothness: bigger and more abrupt actions cost more.
+    a = np.array([[0.0] * 4, [0.1] * 4, [0.5] * 4, [1.0] * 4])
+    t = _terms(_y(zero, q), zero, action=a, previous=-a)
+    assert np.all(np.diff(t["effort"]) < 0) and np.all(np.diff(t["smoothness"]) < 0)
+    np.testing.assert_allclose(t["effort"][3], -cfg.effort_weight)
+    np.testing.assert_allclose(t["smoothness"][3], -cfg.smoothness_weight)
+    for name, v in t.items():
+        assert np.all(v <= 0.0), name
+
+
+def test_v1_observation_extends_v0_and_resolves_small_errors() -> None:
+    v0 = gym.make("CMGSlew-v0", scenario="random")
+    v1 = gym.make("CMGSlew-v1", scenario="random")
+    o0, _ = v0.reset(seed=2)
+    o1, _ = v1.reset(seed=2)
+    np.testing.assert_array_equal(o1[: L.OBS_SIZE], o0)
+    assert o1.shape == (L.OBS_V1.size,)
+    np.testing.assert_array_equal(o1[L.OBS_V1.gimbal_offset], 0.0)
+    # 0.001 deg off target: the error quaternion reads ~1e-5, the log feature ~0.01
+    q = _yaw(np.array([0.001]))[0]
+    o1, _ = v1.reset(options={"quaternion": q, "target_quaternion": [1, 0, 0, 0]})
+    assert abs(o1[L.OBS_V1.error_log]).max() > 5e-3
+    assert abs(o1[L.OBS_V1.error_quaternion][1:]).max() < 2e-5
+
+
+def test_steering_env_torque_is_the_laws_for_any_action() -> None:
+    env = gym.make("CMGSteering-v0", scenario="random").unwrapped
+    cfg = env.config
+    law = RegulatorPolicy(cfg, "pinv")
+    rng = np.random.default_rng(0)
+    obs, info = env.reset(seed=1)
+    checked = 0
+    for _ in range(300):
+        action = rng.uniform(-3, 3, 1).astype(np.float32)  # out of range on purpose
+        tau, decoded = law.torque(obs[None, : L.OBS_V1.size])
+        c = physics.cmg_jacobian(decoded["gimbal_angles"], cfg.cluster)
+        p = limit_gimbal_rates(pseudoinverse_rates(c, tau), cfg.cluster.max_gimbal_rate)
+        sigma_before = info["gimbal_angles"].copy()
+        obs, _, term, trunc, info = env.step(action)
+        applied = info["gimbal_rates"]
+        # the produced torque C sigma_dot equals the pinv law's C p to rounding
+        c_true = physics.cmg_jacobian(sigma_before, cfg.cluster)
+        np.testing.assert_allclose(
+            c_true @ applied, c_true @ p[0], rtol=1e-6, atol=1e-6 * cfg.cluster.wheel_momentum
+        )
+        unsaturated = np.max(np.abs(pseudoinverse_rates(c, tau))) < cfg.cluster.max_gimbal_rate
+        if unsaturated:
+            np.testing.assert_allclose(c[0] @ applied, tau[0], rtol=1e-6, atol=1e-3)
+            checked += 1
+        np.testing.assert_allclose(info["commanded_torque"], tau[0])
+        assert np.max(np.abs(applied)) <= cfg.cluster.max_gimbal_rate * (1 + 1e-12)
+        if term or trunc:
+            break
+    assert checked > 100
