@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from cmg_gym import kernel
+from cmg_gym import kernel, tasks
 from cmg_gym import layout as L
 from cmg_gym.params import CMGCluster, Integrator, Spacecraft, real_array, real_number
 from cmg_gym.scenarios import InitialCondition, ScenarioSettings, get_scenario
@@ -86,8 +86,17 @@ class SlewConfig:
     success_attitude_deg: float = 1.0
     success_rate: float = 1e-3
     omega_bound: float = 1.0
+    model_uncertainty: Any = None
+    sensing: Any = None
+    disturbance: Any = None
+    actuator: Any = None
+    fault: Any = None
 
     def __post_init__(self) -> None:
+        # Task features (cmg_gym.tasks): an instance, a dict of its fields or None; stored
+        # as the instance when active and None otherwise (inactive: the nominal env).
+        for name in tasks.FEATURES:
+            object.__setattr__(self, name, tasks.coerce(name, getattr(self, name)))
         if not isinstance(self.scenario, str):
             raise ValueError(f"scenario: expected a scenario name (str), got {self.scenario!r}")
         get_scenario(self.scenario)
@@ -172,6 +181,11 @@ class SlewConfig:
         object.__setattr__(self, "max_steps", int(math.ceil(self.horizon / self.dt - 1e-9)))
 
     @property
+    def has_task_features(self) -> bool:
+        """True when any task feature of :mod:`cmg_gym.tasks` is active."""
+        return any(getattr(self, name) is not None for name in tasks.FEATURES)
+
+    @property
     def observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(low, high) of the 18-entry observation; see the env docstring."""
         high = np.array(
@@ -201,8 +215,8 @@ class SlewConfig:
         omega = self.max_body_rate(np.zeros(3))
         if omega * hs > MAX_BODY_TURN_PER_SUBSTEP:
             raise ValueError(
-                f"spacecraft, wheel_momentum, dt, substeps: with wheel_momentum "
-                f"{self.cluster.wheel_momentum:g} N m s and a smallest principal inertia of "
+                f"spacecraft, wheel_momentum, dt, substeps: with wheel_momentum up to "
+                f"{self._max_wheel_momentum:g} N m s and a smallest principal inertia of "
                 f"{self._min_inertia:.4g} kg m^2 the body rate can reach {omega:.3g} rad/s, and at "
                 f"dt/substeps = {hs:g} s the integrator resolves body rates up to "
                 f"{MAX_BODY_TURN_PER_SUBSTEP / hs:.3g} rad/s: use more substeps, a shorter dt, "
@@ -211,14 +225,26 @@ class SlewConfig:
 
     @property
     def _min_inertia(self) -> float:
-        return float(np.linalg.eigvalsh(self.spacecraft.inertia)[0])
+        u = self.model_uncertainty
+        shrink = 1.0 - (u.inertia if u is not None else 0.0)
+        return float(np.linalg.eigvalsh(self.spacecraft.inertia)[0]) * shrink
+
+    @property
+    def _max_wheel_momentum(self) -> float:
+        u = self.model_uncertainty
+        return self.cluster.wheel_momentum * (1.0 + (u.wheel_momentum if u is not None else 0.0))
 
     def max_body_rate(self, omega0: np.ndarray) -> float:
         """An upper bound (rad/s) of the body rate over an episode starting at body rate
         ``omega0``: the body's momentum ``|I omega| <= |I omega0| + 8 h`` (the total momentum
-        is conserved and the cluster holds at most 4 h, at the start and later)."""
-        body = float(np.linalg.norm(self.spacecraft.inertia @ omega0))
-        return (body + 8.0 * self.cluster.wheel_momentum) / self._min_inertia
+        is conserved and the cluster holds at most 4 h, at the start and later; a
+        disturbance torque adds to it, which the bound ignores), with the smallest
+        inertia and largest ``h`` that ``model_uncertainty`` can draw."""
+        inertia = self.spacecraft.inertia
+        u = self.model_uncertainty
+        grow = 1.0 + (u.inertia if u is not None else 0.0)
+        body = float(np.linalg.norm(inertia @ omega0)) * grow
+        return (body + 8.0 * self._max_wheel_momentum) / self._min_inertia
 
     def check_reset_options(
         self, options: object, num_envs: int | None = None

@@ -8,8 +8,6 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from cmg_gym import kernel as K
-from cmg_gym import layout as L
 from cmg_gym import transition
 from cmg_gym.config import (
     ConfigProperties,
@@ -18,9 +16,11 @@ from cmg_gym.config import (
     check_actions,
     check_seed,
     make_config,
-    pack_states,
 )
+from cmg_gym.core import SlewBatch
 from cmg_gym.params import CMGCluster, Spacecraft
+
+_ROW0 = np.zeros(1, dtype=np.int64)
 
 
 class CMGSlewEnv(ConfigProperties, gym.Env):
@@ -187,20 +187,14 @@ class CMGSlewEnv(ConfigProperties, gym.Env):
         low, high = self.config.observation_bounds
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
-        self._model = self.config.kernel_model
-        self._x: np.ndarray | None = None
-        self._x_spare = np.empty((1, L.STATE_SIZE))
-        self._time = np.zeros(1)  # the kernel's time argument, refilled each step
-        self._qt = np.zeros((1, 4))
-        self._t = 0.0
-        self._steps = 0
-        self._row: np.ndarray | None = None
+        self._batch = SlewBatch(self.config, 1)
+        self._started = False
         self._renderer = None
 
     @property
     def target_quaternion(self) -> np.ndarray:
         """The current episode's target attitude."""
-        return self._qt[0].copy()
+        return self._batch.q_target[0].copy()
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -210,58 +204,34 @@ class CMGSlewEnv(ConfigProperties, gym.Env):
         check_seed(seed)
         super().reset(seed=seed)
         ic = self.config.initial_condition(self.np_random, checked)
-        x, qt = pack_states([ic])
-        y, obs = K.measure(x, qt, np.zeros(1), model=self._model)
-        if self.config.version == 1:
-            self._sigma0 = x[:, L.SIGMA].copy()
-            self._prev = np.zeros((1, 4))
-            f = transition.v1_features(self.config, y, self._sigma0)
-            obs = transition.v1_observation(self.config, y, obs, f, self._prev)
-        self._x, self._qt, self._t, self._steps = x, qt, 0.0, 0
-        self._row = y[0]
-        self._obs = obs[0]
+        batch = self._batch
+        batch.reset(_ROW0, [ic], [self.np_random])
+        self._started = True
         if self.render_mode == "human":
             self.render()
-        if self.config.version == 1:
-            terms = transition.reset_terms(self.config, y, self._sigma0)
-            terms = {k: v[0] for k, v in terms.items()}
-        else:
-            terms = transition.reset_terms(self.config, y[0])
-        return obs[0], transition.info(y[0], 0.0, terms)
+        terms = transition.reset_terms(self.config, batch.y, batch.sigma0)
+        return batch.obs[0], self._info({k: v[0] for k, v in terms.items()})
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        if self._x is None:
+        if not self._started:
             raise RuntimeError("step: call reset() before step()")
         a = check_actions(action, (4,))
-        steps = self._steps + 1
-        t = steps * self.config.dt
-        self._time[0] = t
-        # Two state buffers in turn: the kernel writes the new state into the spare one.
-        x_new, y, obs = K.step(
-            self._x, a[None, :], self._qt, self._time, model=self._model, out=self._x_spare
-        )
-        row = y[0]
-        self._x_spare, self._x = self._x, x_new
-        if self.config.version == 1:
-            applied = np.clip(a[None, :], -1.0, 1.0).astype(np.float64)
-            f = transition.v1_features(self.config, y, self._sigma0)
-            out = transition.v1_outcome(self.config, y, f, steps, applied, self._prev)
-            obs = transition.v1_observation(self.config, y, obs, f, applied)
-            self._prev = applied
-            out = transition.Outcome(
-                out.reward[0], out.terminated[0], out.truncated,
-                {k: v[0] for k, v in out.reward_terms.items()},
-            )  # fmt: skip
-        else:
-            out = transition.outcome(self.config, row, steps)
-        self._t, self._steps, self._row, self._obs = t, steps, row, obs[0]
-        info = transition.info(row, t, out.reward_terms)
+        out = self._batch.step(a[None, :], single=True)
+        info = self._info(out.reward_terms)
         terminated, truncated = bool(out.terminated), bool(out.truncated)
         if terminated or truncated:
-            info["is_success"] = bool(transition.is_success(self.config, row))
+            info["is_success"] = bool(transition.is_success(self.config, self._batch.y[0]))
         if self.render_mode == "human":
             self.render()
-        return obs[0], float(out.reward), terminated, truncated, info
+        return self._batch.obs[0], float(out.reward), terminated, truncated, info
+
+    def _info(self, reward_terms: dict[str, Any]) -> dict[str, Any]:
+        """The single env's ``info``: row 0 of the batch's (views and scalars)."""
+        batch = self._batch
+        info = transition.info(batch.y[0], int(batch.steps[0]) * self.config.dt, reward_terms)
+        if batch.task is not None:
+            info["task"] = {k: v[0] for k, v in batch.task.info().items()}
+        return info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
@@ -269,13 +239,15 @@ class CMGSlewEnv(ConfigProperties, gym.Env):
                 "render: no render_mode was given; use gymnasium.make(..., render_mode='rgb_array')"
             )
             return None
-        if self._row is None:
+        if not self._started:
             raise RuntimeError("render: call reset() first")
         from cmg_gym.rendering import Renderer
 
         if self._renderer is None:
             self._renderer = Renderer(self.config, human=self.render_mode == "human")
-        frame = self._renderer.draw(self._row, self._qt[0], self._t)
+        batch = self._batch
+        t = float(batch.steps[0] * self.config.dt)
+        frame = self._renderer.draw(batch.y[0], batch.q_target[0], t)
         return None if self.render_mode == "human" else frame
 
     def close(self) -> None:

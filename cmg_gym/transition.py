@@ -48,7 +48,7 @@ def outcome(config: SlewConfig, y: np.ndarray, steps: Any) -> Outcome:
     reward = y[..., L.REWARD]
     threshold = config.terminate_on_singularity
     if threshold is None:
-        terminated = np.zeros(y.shape[:-1], dtype=bool)
+        terminated = _never(y.shape[:-1])
     else:
         terminated = y[..., L.MEASURE] < threshold
         penalty = np.where(terminated, -config.singularity_penalty, 0.0)[
@@ -56,8 +56,21 @@ def outcome(config: SlewConfig, y: np.ndarray, steps: Any) -> Outcome:
         ]  # [()]: a scalar for one row
         terms["termination"] = penalty
         reward = reward + penalty
-    truncated = np.asarray(steps) >= config.max_steps
+    truncated = (steps if isinstance(steps, np.ndarray) else np.asarray(steps)) >= config.max_steps
     return Outcome(reward, terminated, truncated, terms)
+
+
+_NEVER: dict[tuple[int, ...], np.ndarray] = {}
+
+
+def _never(shape: tuple[int, ...]) -> np.ndarray:
+    """A read-only all-False array of ``shape`` (cached: the single env asks every step)."""
+    out = _NEVER.get(shape)
+    if out is None:
+        out = np.zeros(shape, dtype=bool)
+        out.setflags(write=False)
+        _NEVER[shape] = out
+    return out
 
 
 def reset_terms(
@@ -194,7 +207,9 @@ def v1_outcome(
     m = y[:, L.MEASURE]
     da = action - previous_action
     terms = {
-        "attitude": -config.attitude_weight * f.attitude_log,
+        # linear part: pulls from far away (a log alone is nearly flat above ~10 deg);
+        # log part: keeps pulling all the way to zero error
+        "attitude": -config.attitude_weight * 0.5 * (y[:, L.ERR_ANGLE] / math.pi + f.attitude_log),
         "body_rate": -config.body_rate_weight * f.near * f.rate_log_norm,
         "singularity": -config.singularity_weight
         * config.singularity_threshold

@@ -17,9 +17,6 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from cmg_gym import kernel as K
-from cmg_gym import layout as L
-from cmg_gym import transition
 from cmg_gym.config import (
     ConfigProperties,
     SlewConfig,
@@ -27,8 +24,8 @@ from cmg_gym.config import (
     check_actions,
     check_seed,
     make_config,
-    pack_states,
 )
+from cmg_gym.core import SlewBatch
 from cmg_gym.params import CMGCluster, Spacecraft
 
 
@@ -89,25 +86,15 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
         self.single_action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self._model = self.config.kernel_model
-        n = self.num_envs
+        self._batch = SlewBatch(self.config, self.num_envs)
         self._rngs: list[np.random.Generator] | None = None
-        self._x = np.zeros((n, L.STATE_SIZE))
-        self._x_spare = np.zeros((n, L.STATE_SIZE))  # the kernel writes new states here
-        self._qt = np.zeros((n, 4))
-        self._steps = np.zeros(n, dtype=np.int64)
-        self._autoreset = np.zeros(n, dtype=bool)
-        self._y = np.zeros((n, L.OUT_SIZE))
-        self._obs = np.zeros((n, len(low)), dtype=np.float32)
-        # v1: each episode's initial gimbal angles and the previous step's action
-        self._sigma0 = np.zeros((n, 4))
-        self._prev = np.zeros((n, 4))
+        self._autoreset = np.zeros(self.num_envs, dtype=bool)
         self._started = False
 
     @property
     def target_quaternion(self) -> np.ndarray:
         """Each sub-env's current target attitude, ``(num_envs, 4)``."""
-        return self._qt.copy()
+        return self._batch.q_target.copy()
 
     # -- reset ---------------------------------------------------------------
 
@@ -137,22 +124,11 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
                 {k: (v[i] if v.ndim == 2 else v) for k, v in options.items() if k != "reset_mask"}
                 for i in idx
             ]
-        x, qt = pack_states(
-            [
-                self.config.initial_condition(self._rngs[i], None if rows is None else rows[j])
-                for j, i in enumerate(idx)
-            ]
-        )
-        y, obs = K.measure(x, qt, np.zeros(len(idx)), model=self._model)
-        if self.config.version == 1:
-            self._sigma0[idx] = x[:, L.SIGMA]
-            self._prev[idx] = 0.0
-            f = transition.v1_features(self.config, y, x[:, L.SIGMA])
-            obs = transition.v1_observation(self.config, y, obs, f, np.zeros((len(idx), 4)))
-        self._x[idx], self._qt[idx], self._steps[idx] = x, qt, 0
-        # Copy on write: earlier observations and infos handed out are views of these.
-        self._y, self._obs = self._y.copy(), self._obs.copy()
-        self._y[idx], self._obs[idx] = y, obs
+        ics = [
+            self.config.initial_condition(self._rngs[i], None if rows is None else rows[j])
+            for j, i in enumerate(idx)
+        ]
+        self._batch.reset(idx, ics, self._rngs)
 
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
@@ -168,7 +144,7 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
         self._reset_envs(idx, checked)
         self._autoreset[idx] = False
         self._started = True
-        return self._obs, self._infos(self._y, self._steps)
+        return self._batch.obs, self._batch.info()
 
     # -- step ----------------------------------------------------------------
 
@@ -178,50 +154,27 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
         if not self._started:
             raise RuntimeError("step: call reset() before step()")
         a = check_actions(actions, (self.num_envs, 4))
-        cfg = self.config
-        steps = self._steps + 1
-        x_new, y, obs = K.step(
-            self._x, a, self._qt, steps * cfg.dt, model=self._model, out=self._x_spare
-        )
-        if cfg.version == 1:
-            applied = np.clip(a, -1.0, 1.0).astype(np.float64)
-            f = transition.v1_features(cfg, y, self._sigma0)
-            out = transition.v1_outcome(cfg, y, f, steps, applied, self._prev)
-            obs = transition.v1_observation(cfg, y, obs, f, applied)
-            self._prev = applied
+        batch = self._batch
         mode = self.metadata["autoreset_mode"]
+        # NEXT_STEP: envs that ended last step start anew and ignore this action.
         restart = self._autoreset if mode == AutoresetMode.NEXT_STEP else None
-        if restart is not None and restart.any():
-            # NEXT_STEP: envs that ended last step start anew and ignore this action.
-            keep = ~restart
-            y = np.where(keep[:, None], y, self._y)
-            obs = np.where(keep[:, None], obs, self._obs)
-            steps = np.where(keep, steps, 0)
-        if cfg.version == 0:
-            out = transition.outcome(cfg, y, steps)
-        rewards, terminated, truncated = out.reward.copy(), out.terminated, out.truncated
-        if restart is not None and restart.any():
-            rewards[restart] = 0.0
-            terminated = terminated & keep
-            truncated = truncated & keep
+        out = batch.step(a, hold=restart)
+        rewards = out.reward.copy()
+        terminated, truncated = np.array(out.terminated), np.array(out.truncated)
         done = terminated | truncated
-        # Two state buffers in turn (neither is handed out); envs restarting below get
-        # their new state from _reset_envs.
-        self._x_spare, self._x = self._x, x_new
-        self._y, self._obs, self._steps = y, obs, steps
-        infos = self._infos(y, steps, done, out.reward_terms)
+        obs = batch.obs
+        infos = batch.info(reward_terms=out.reward_terms, done=done)
         if restart is not None and restart.any():
             idx = np.flatnonzero(restart)
             self._reset_envs(idx)
-            reset_info = self._infos(self._y[idx], self._steps[idx], sigma0=self._sigma0[idx])
-            for key, val in reset_info.items():
+            for key, val in batch.info(idx).items():
                 if isinstance(val, dict):
                     for k2, v2 in val.items():
                         infos[key][k2][idx] = v2
                 else:
                     infos[key][idx] = val
             obs = obs.copy()
-            obs[idx] = self._obs[idx]
+            obs[idx] = batch.obs[idx]
         if mode == AutoresetMode.NEXT_STEP:
             self._autoreset = done
             return obs, rewards, terminated, truncated, infos
@@ -233,27 +186,8 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
             infos["_final_info"] = done.copy()
             self._reset_envs(idx)
             obs = obs.copy()
-            obs[idx] = self._obs[idx]
+            obs[idx] = batch.obs[idx]
         return obs.copy(), rewards, terminated, truncated, infos
-
-    def _infos(
-        self,
-        y: np.ndarray,
-        steps: np.ndarray,
-        done: np.ndarray | None = None,
-        reward_terms: dict[str, np.ndarray] | None = None,
-        sigma0: np.ndarray | None = None,
-    ) -> dict[str, Any]:
-        if reward_terms is None:  # a reset
-            sigma0 = self._sigma0 if sigma0 is None else sigma0
-            reward_terms = transition.reset_terms(self.config, y, sigma0)
-        else:
-            reward_terms = dict(reward_terms)  # the restart rows are written below
-        infos = transition.info(y, steps * self.config.dt, reward_terms)
-        if done is not None and done.any():
-            infos["is_success"] = transition.is_success(self.config, y) & done
-            infos["_is_success"] = done.copy()
-        return infos
 
     def close_extras(self, **kwargs: Any) -> None:
         self._started = False

@@ -1,0 +1,173 @@
+"""``SlewBatch``: the state of N CMGSlew episodes and one step of all of them.
+
+The one implementation both env shells drive (:class:`cmg_gym.env.CMGSlewEnv` with
+N = 1, :class:`cmg_gym.vector_env.CMGSlewVectorEnv` with N sub-envs), so they cannot
+disagree: the shells keep only Gymnasium's bookkeeping (seeding, autoreset, the
+shapes of their returns). A step is the pipeline
+
+    actuator (cmg_gym.tasks) -> kernel (cmg_gym.kernel) -> sensing (cmg_gym.tasks)
+    -> observation and outcome (cmg_gym.transition, by env version)
+
+over arrays with one row per env.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from cmg_gym import kernel as K
+from cmg_gym import layout as L
+from cmg_gym import transition
+from cmg_gym.config import SlewConfig, pack_states
+from cmg_gym.scenarios import InitialCondition
+from cmg_gym.tasks import TaskState
+
+
+class SlewBatch:
+    """N episodes of one env ``config``: their states, and :meth:`reset` / :meth:`step`.
+
+    Attributes after a reset or step (rows are envs): ``x`` the packed states,
+    ``q_target``, ``steps`` (steps taken in the episode), ``y`` the kernel output (the
+    truth), ``obs`` the observations. ``y`` and ``obs`` are replaced, never written
+    in place, once handed out (infos and observations are views of them).
+    """
+
+    def __init__(self, config: SlewConfig, n: int) -> None:
+        self.config = config
+        self.n = n
+        self.task = TaskState(config, n) if config.has_task_features else None
+        self._model = config.kernel_model
+        low, _ = config.observation_bounds
+        self.x = np.zeros((n, L.STATE_SIZE))
+        self._x_spare = np.zeros((n, L.STATE_SIZE))  # the kernel writes new states here
+        self.q_target = np.zeros((n, 4))
+        self.steps = np.zeros(n, dtype=np.int64)
+        self._time = np.zeros(n)
+        self.y = np.zeros((n, L.OUT_SIZE))
+        self.obs = np.zeros((n, len(low)), dtype=np.float32)
+        # v1: each episode's initial gimbal angles and the previous step's action
+        self.sigma0 = np.zeros((n, 4))
+        self.previous_action = np.zeros((n, 4))
+
+    def reset(
+        self, idx: np.ndarray, ics: list[InitialCondition], rngs: list[np.random.Generator]
+    ) -> None:
+        """Start new episodes in envs ``idx`` from initial conditions ``ics`` (one each);
+        task features draw their episode from ``rngs[i]`` after the scenario did."""
+        cfg = self.config
+        x, qt = pack_states(ics)
+        n = len(idx)
+        model = self._model
+        if self.task is not None:
+            self.task.draw(idx, rngs)
+            model = self.task.model(idx)
+        y, obs = K.measure(x, qt, np.zeros(n), model=model)
+        if self.task is not None:
+            y_seen, obs = self.task.sense(y, obs, np.zeros(n, dtype=np.int64), rows=idx)
+        else:
+            y_seen = y
+        if cfg.version == 1:
+            self.sigma0[idx] = x[:, L.SIGMA]
+            self.previous_action[idx] = 0.0
+            f = transition.v1_features(cfg, y_seen, x[:, L.SIGMA])
+            obs = transition.v1_observation(cfg, y_seen, obs, f, np.zeros((n, 4)))
+        self.x[idx], self.q_target[idx], self.steps[idx] = x, qt, 0
+        # Copy on write: earlier observations and infos handed out are views of these.
+        self.y, self.obs = self.y.copy(), self.obs.copy()
+        self.y[idx], self.obs[idx] = y, obs
+
+    def step(
+        self, actions: np.ndarray, hold: np.ndarray | None = None, single: bool = False
+    ) -> transition.Outcome:
+        """Advance every env by one interval with ``actions`` ``(N, 4)`` (checked by the
+        caller); envs where ``hold`` is true keep their state (the vector env resets
+        them: NEXT_STEP autoreset) and get reward 0, no episode end. Returns the outcome,
+        of shape ``(N,)`` each, or (``single``, N = 1) as scalars: the single env's."""
+        cfg = self.config
+        task = self.task
+        if single and task is None and cfg.version == 0:
+            return self._step_single_v0(actions)
+        steps = self.steps + 1
+        np.multiply(steps, cfg.dt, out=self._time)
+        applied = actions if task is None else task.actuate(actions, steps)
+        x_new, y, obs = K.step(
+            self.x,
+            applied,
+            self.q_target,
+            self._time,
+            model=self._model if task is None else task.model(),
+            torque=None if task is None else task.torque(self.x),
+            out=self._x_spare,
+        )
+        y_seen = y
+        if task is not None:
+            task.commit(applied)
+            y_seen, obs = task.sense(y, obs, steps)
+        if cfg.version == 1:
+            a = np.clip(applied, -1.0, 1.0).astype(np.float64)
+            f = transition.v1_features(cfg, y, self.sigma0)
+            out = transition.v1_outcome(cfg, y, f, steps, a, self.previous_action)
+            if y_seen is not y:
+                f = transition.v1_features(cfg, y_seen, self.sigma0)
+            obs = transition.v1_observation(cfg, y_seen, obs, f, a)
+            self.previous_action = a
+            if single:
+                out = transition.Outcome(
+                    out.reward[0], out.terminated[0], out.truncated[0],
+                    {k: v[0] for k, v in out.reward_terms.items()},
+                )  # fmt: skip
+        elif single:
+            # the same rules on the one row: scalars, without the cost of (1,)-arrays
+            out = transition.outcome(cfg, y[0], int(steps[0]))
+        else:
+            out = transition.outcome(cfg, y, steps)
+        if hold is not None and hold.any():
+            keep = ~hold
+            y = np.where(keep[:, None], y, self.y)
+            obs = np.where(keep[:, None], obs, self.obs)
+            steps = np.where(keep, steps, 0)
+            reward = np.where(keep, out.reward, 0.0)
+            out = transition.Outcome(reward, out.terminated & keep, out.truncated & keep,
+                                     out.reward_terms)  # fmt: skip
+        # Two state buffers in turn (neither is handed out).
+        self._x_spare, self.x = self.x, x_new
+        self.y, self.obs, self.steps = y, obs, steps
+        return out
+
+    def _step_single_v0(self, actions: np.ndarray) -> transition.Outcome:
+        """:meth:`step` for one nominal CMGSlew-v0 env: the same calls on Python scalars
+        (the single env's hot path, about half the cost of the batched bookkeeping)."""
+        k = int(self.steps[0]) + 1
+        self._time[0] = k * self.config.dt
+        x_new, y, obs = K.step(
+            self.x, actions, self.q_target, self._time, model=self._model, out=self._x_spare
+        )
+        out = transition.outcome(self.config, y[0], k)
+        self._x_spare, self.x = self.x, x_new
+        self.y, self.obs = y, obs
+        self.steps[0] = k
+        return out
+
+    def info(
+        self,
+        rows: Any = slice(None),
+        reward_terms: dict[str, np.ndarray] | None = None,
+        done: np.ndarray | None = None,
+    ) -> dict[str, Any]:
+        """The batched ``info`` of envs ``rows`` in their current state: after a step pass
+        its ``reward_terms``; without them the state is taken as a reset (the reward terms
+        at zero action). ``done`` marks where ``is_success`` is filled."""
+        y = self.y[rows]
+        if reward_terms is None:
+            reward_terms = transition.reset_terms(self.config, y, self.sigma0[rows])
+        else:
+            reward_terms = dict(reward_terms)  # the shells may write restart rows into it
+        info = transition.info(y, self.steps[rows] * self.config.dt, reward_terms)
+        if done is not None and done.any():
+            info["is_success"] = transition.is_success(self.config, y) & done
+            info["_is_success"] = done.copy()
+        if self.task is not None:
+            info["task"] = self.task.info(rows)
+        return info

@@ -1,0 +1,430 @@
+"""Task features that make the slew harder: model uncertainty, sensing, disturbances,
+actuator realism and gimbal faults, as parameters of the one simulator.
+
+Each feature is a frozen, validated dataclass given to the env as a keyword argument
+(``model_uncertainty=``, ``sensing=``, ``disturbance=``, ``actuator=``, ``fault=``; a
+dict of its fields works too). Off by default, and at zero size a feature is inactive:
+it draws nothing from the env's generator and changes no arithmetic, so the env is
+bit for bit the nominal one (tested). What varies per episode is drawn at reset,
+after the scenario's initial state, from the env's own generator (so sub-env ``i`` of
+the batched env seeded ``seed + i`` is the single env seeded so), and reported in
+``info["task"]``.
+
+Where each acts in a step (:class:`TaskState`, used by both env shells):
+
+1. actuator: the commanded rates pass through a first-order lag, an acceleration
+   limit and rate noise before the kernel holds them over the interval; a stuck
+   gimbal's rate is 0 from its fault time on;
+2. the kernel integrates Eq. (14) with the episode's true inertia, wheel momentum and
+   pyramid angle (its physical rows) and the disturbance torque, held over the
+   interval, evaluated at the interval's start;
+3. sensing: the observation's attitude and body rate are the measured ones (truth
+   plus a per-episode bias and white noise); rewards, success and ``info`` keep the
+   truth.
+
+Controllers built from the env's ``config`` know only the nominal model.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from cmg_gym import layout as L
+from cmg_gym import physics
+from cmg_gym.params import Spacecraft, real_number
+
+
+def _nonneg(name: str, value: object, unit: str = "") -> float:
+    v = real_number(value, name)
+    if v < 0:
+        raise ValueError(f"{name}: must be >= 0{unit}, got {value!r}")
+    return v
+
+
+def _validated(obj: Any, bounds: dict[str, tuple[float, float | None, str]]) -> None:
+    kwarg = {cls: key for key, cls in FEATURES.items()}.get(type(obj), type(obj).__name__)
+    for name, (lo, hi, unit) in bounds.items():
+        prefix = f"{kwarg}.{name}"
+        v = _nonneg(prefix, getattr(obj, name), unit) if lo == 0 else real_number(
+            getattr(obj, name), prefix)  # fmt: skip
+        if v < lo or (hi is not None and v > hi):
+            top = "" if hi is None else f", {hi:g}"
+            raise ValueError(f"{prefix}: must lie in [{lo:g}{top}]{unit}, got {v!r}")
+        object.__setattr__(obj, name, v)
+
+
+@dataclass(frozen=True)
+class ModelUncertainty:
+    """The true spacecraft and cluster, drawn per episode around the nominal ones.
+
+    ``inertia``: each principal-axis inertia scaled by ``1 + u``, ``u`` uniform in
+    ``+-inertia`` (``I = D I0 D``, ``D = diag(sqrt(1 + u))``: symmetric, positive
+    definite, products of inertia scaled with their axes; drawn again until the
+    triangle inequality of a rigid body holds); ``wheel_momentum``: ``h`` scaled by
+    ``1 + u``, ``u`` uniform in ``+-wheel_momentum``; ``pyramid_angle_deg``: delta
+    offset by a uniform draw in ``+-pyramid_angle_deg``.
+    """
+
+    inertia: float = 0.0
+    wheel_momentum: float = 0.0
+    pyramid_angle_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        _validated(
+            self,
+            {"inertia": (0, 0.9, ""), "wheel_momentum": (0, 0.9, ""),
+             "pyramid_angle_deg": (0, 30.0, " deg")},
+        )  # fmt: skip
+
+    @property
+    def active(self) -> bool:
+        return self.inertia > 0 or self.wheel_momentum > 0 or self.pyramid_angle_deg > 0
+
+
+@dataclass(frozen=True)
+class Sensing:
+    """Attitude and rate measurement errors in the observation (the truth stays in ``info``).
+
+    The measured attitude is ``q (x) dq``, ``dq`` a small body-frame rotation: a
+    per-episode bias of ``attitude_bias_deg`` about a random axis, then white noise of
+    ``attitude_noise_deg`` (1 sigma, per axis) each step. The measured body rate adds a
+    per-episode bias of size ``rate_bias`` (rad/s, random direction) and white noise of
+    ``rate_noise`` (rad/s, 1 sigma, per axis).
+    """
+
+    attitude_noise_deg: float = 0.0
+    attitude_bias_deg: float = 0.0
+    rate_noise: float = 0.0
+    rate_bias: float = 0.0
+
+    def __post_init__(self) -> None:
+        _validated(
+            self,
+            {"attitude_noise_deg": (0, 10.0, " deg"), "attitude_bias_deg": (0, 10.0, " deg"),
+             "rate_noise": (0, 0.1, " rad/s"), "rate_bias": (0, 0.1, " rad/s")},
+        )  # fmt: skip
+
+    @property
+    def active(self) -> bool:
+        return any(getattr(self, f.name) > 0 for f in fields(self))
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """An external torque on the body: constant plus a gravity-gradient-like term.
+
+    ``constant_torque``: N m, in a random body direction drawn per episode;
+    ``gravity_gradient_rate``: an orbital rate ``n`` (rad/s; LEO ~0.0011) giving
+    ``3 n^2 r x (I r)`` with ``r`` the nadir direction in body axes, the nadir fixed
+    in inertial space along a direction drawn per episode (a 200 s episode is a few
+    percent of an orbit).
+    """
+
+    constant_torque: float = 0.0
+    gravity_gradient_rate: float = 0.0
+
+    def __post_init__(self) -> None:
+        _validated(
+            self,
+            {"constant_torque": (0, 1000.0, " N m"), "gravity_gradient_rate": (0, 0.1, " rad/s")},
+        )
+
+    @property
+    def active(self) -> bool:
+        return self.constant_torque > 0 or self.gravity_gradient_rate > 0
+
+
+@dataclass(frozen=True)
+class Actuator:
+    """Gimbal-rate servo realism, applied to the commanded rates each interval.
+
+    ``lag_time_constant`` (s): the applied rate follows the command through a
+    first-order lag, ``r_k = r_(k-1) + (1 - exp(-dt / tau)) (r_cmd - r_(k-1))``;
+    ``max_gimbal_acceleration`` (rad/s^2, 0: none): ``|r_k - r_(k-1)| <= a_max dt``;
+    ``rate_noise`` (rad/s, 1 sigma): white noise on the command. The rates are held
+    over each interval, as in the nominal env; the result is clipped to
+    ``max_gimbal_rate``. Order: noise, lag, acceleration limit, rate limit.
+    """
+
+    lag_time_constant: float = 0.0
+    max_gimbal_acceleration: float = 0.0
+    rate_noise: float = 0.0
+
+    def __post_init__(self) -> None:
+        _validated(
+            self,
+            {"lag_time_constant": (0, 100.0, " s"), "max_gimbal_acceleration": (0, None, " rad/s^2"),
+             "rate_noise": (0, 1.0, " rad/s")},
+        )  # fmt: skip
+
+    @property
+    def active(self) -> bool:
+        return any(getattr(self, f.name) > 0 for f in fields(self))
+
+
+@dataclass(frozen=True)
+class GimbalFault:
+    """One gimbal sticks: with ``probability`` per episode, a gimbal drawn uniformly
+    stops at a time uniform in ``[time_min, time_max]`` s (rounded up to a control
+    interval) and stays where it is to the end, leaving three CMGs and no null space."""
+
+    probability: float = 0.0
+    time_min: float = 0.0
+    time_max: float = 150.0
+
+    def __post_init__(self) -> None:
+        _validated(self, {"probability": (0, 1.0, ""), "time_min": (0, None, " s"),
+                          "time_max": (0, None, " s")})  # fmt: skip
+        if self.time_max < self.time_min:
+            raise ValueError(
+                f"GimbalFault.time_max: must be >= time_min = {self.time_min} s, got {self.time_max}"
+            )
+
+    @property
+    def active(self) -> bool:
+        return self.probability > 0
+
+
+FEATURES: dict[str, type] = {
+    "model_uncertainty": ModelUncertainty,
+    "sensing": Sensing,
+    "disturbance": Disturbance,
+    "actuator": Actuator,
+    "fault": GimbalFault,
+}
+"""Env keyword argument -> feature class."""
+
+
+def coerce(name: str, value: object) -> Any:
+    """The feature ``name`` from ``None``, an instance or a dict of its fields; ``None``
+    when inactive (so an inactive feature costs nothing)."""
+    cls = FEATURES[name]
+    if value is None:
+        return None
+    if isinstance(value, dict):
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(value) - known)
+        if unknown:
+            raise ValueError(f"{name}: unknown keys {unknown}; known: {sorted(known)}")
+        value = cls(**value)
+    if not isinstance(value, cls):
+        raise ValueError(
+            f"{name}: expected a {cls.__name__} or a dict of its fields, got {value!r}"
+        )
+    return value if value.active else None
+
+
+# -- per-episode draws and the per-step functions ----------------------------------
+
+
+def _random_unit(rng: np.random.Generator) -> np.ndarray:
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v)
+
+
+def _small_rotation(rotvec: np.ndarray) -> np.ndarray:
+    """Quaternions ``(..., 4)`` of rotation vectors ``(..., 3)``."""
+    angle = np.linalg.norm(rotvec, axis=-1, keepdims=True)
+    half = 0.5 * angle
+    axis = np.divide(rotvec, angle, out=np.zeros_like(rotvec), where=angle > 0)
+    return np.concatenate([np.cos(half), np.sin(half) * axis], axis=-1)
+
+
+class TaskState:
+    """The task features' per-env state for a batch of ``n`` envs, and what they do in a
+    step. Built for an env ``config``; a feature that is off adds no state and no work."""
+
+    def __init__(self, config: Any, n: int) -> None:
+        self.config = config
+        self.n = n
+        steps = config.max_steps
+        self.uncertainty: ModelUncertainty | None = config.model_uncertainty
+        self.sensing: Sensing | None = config.sensing
+        self.disturbance: Disturbance | None = config.disturbance
+        self.actuator: Actuator | None = config.actuator
+        self.fault: GimbalFault | None = config.fault
+        self.active = any(
+            f is not None
+            for f in (self.uncertainty, self.sensing, self.disturbance, self.actuator, self.fault)
+        )
+        model = config.kernel_model
+        self.phys = np.repeat(model.phys, n, axis=0) if self.uncertainty else None
+        self._model = None
+        if self.uncertainty:
+            self.inertia = np.repeat(config.spacecraft.inertia[None], n, axis=0)
+            self.wheel_momentum = np.full(n, config.cluster.wheel_momentum)
+            self.pyramid_angle = np.full(n, config.cluster.pyramid_angle)
+        if self.sensing:
+            self.att_bias = np.zeros((n, 3))
+            self.rate_bias = np.zeros((n, 3))
+            self.noise = np.zeros((n, steps + 1, 6))
+        if self.disturbance:
+            self.torque_const = np.zeros((n, 3))
+            self.nadir = np.zeros((n, 3))
+        if self.actuator:
+            self.applied = np.zeros((n, 4))
+            self.rate_noise = np.zeros((n, steps, 4))
+        if self.fault:
+            self.fault_gimbal = np.full(n, -1)
+            self.fault_step = np.full(n, np.iinfo(np.int64).max)
+
+    # -- reset -------------------------------------------------------------
+
+    def draw(self, idx: np.ndarray, rngs: list[np.random.Generator]) -> None:
+        """New episodes for envs ``idx``, each drawing from ``rngs[i]`` (after the scenario)."""
+        cfg = self.config
+        steps = cfg.max_steps
+        self._model = None
+        for i in idx:
+            rng = rngs[i]
+            u = self.uncertainty
+            if u:
+                inertia = cfg.spacecraft.inertia
+                for _ in range(100):
+                    d = np.sqrt(1.0 + rng.uniform(-u.inertia, u.inertia, 3))
+                    inertia = cfg.spacecraft.inertia * np.outer(d, d)
+                    e = np.linalg.eigvalsh(inertia)
+                    if e[0] > 0 and e[0] + e[1] >= e[2]:
+                        break
+                h = cfg.cluster.wheel_momentum * (
+                    1.0 + rng.uniform(-u.wheel_momentum, u.wheel_momentum)
+                )
+                delta = cfg.cluster.pyramid_angle + math.radians(
+                    rng.uniform(-u.pyramid_angle_deg, u.pyramid_angle_deg))  # fmt: skip
+                sc = Spacecraft(inertia)
+                self.inertia[i], self.wheel_momentum[i], self.pyramid_angle[i] = inertia, h, delta
+                self.phys[i] = cfg.kernel_model.physical_row(inertia, sc.inertia_inv, h, delta)
+            s = self.sensing
+            if s:
+                self.att_bias[i] = math.radians(s.attitude_bias_deg) * _random_unit(rng)
+                self.rate_bias[i] = s.rate_bias * _random_unit(rng)
+                z = rng.normal(size=(steps + 1, 6))
+                z[:, :3] *= math.radians(s.attitude_noise_deg)
+                z[:, 3:] *= s.rate_noise
+                self.noise[i] = z
+            dist = self.disturbance
+            if dist:
+                self.torque_const[i] = dist.constant_torque * _random_unit(rng)
+                self.nadir[i] = _random_unit(rng)
+            a = self.actuator
+            if a:
+                self.applied[i] = 0.0
+                self.rate_noise[i] = a.rate_noise * rng.normal(size=(steps, 4))
+            f = self.fault
+            if f:
+                hit = rng.uniform() < f.probability
+                gimbal = int(rng.integers(4))
+                t = rng.uniform(f.time_min, f.time_max)
+                self.fault_gimbal[i] = gimbal if hit else -1
+                # the fault acts from the first interval that starts at or after t
+                self.fault_step[i] = (
+                    int(math.ceil(t / cfg.dt - 1e-9)) if hit else np.iinfo(np.int64).max
+                )
+
+    def model(self, rows: Any = None) -> Any:
+        """The kernel model of envs ``rows`` (default all): their drawn physical rows."""
+        base = self.config.kernel_model
+        if self.phys is None:
+            return base
+        if rows is not None:
+            return base.with_phys(self.phys[rows])
+        if self._model is None:  # rebuilt after each draw (the model's arrays are read-only)
+            self._model = base.with_phys(self.phys.copy())
+        return self._model
+
+    # -- step --------------------------------------------------------------
+
+    def actuate(self, actions: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        """The normalized rates the gimbals follow this interval ``(N, 4)`` from the commanded
+        normalized ``actions``, for the intervals ``steps`` (1 for the first)."""
+        a = self.actuator
+        dt = self.config.dt
+        out = actions
+        if a:
+            max_rate = self.config.cluster.max_gimbal_rate
+            k = np.clip(steps - 1, 0, self.rate_noise.shape[1] - 1)
+            cmd = np.clip(actions, -1.0, 1.0) + self.rate_noise[np.arange(self.n), k] / max_rate
+            prev = self.applied
+            if a.lag_time_constant > 0:
+                cmd = prev + (1.0 - math.exp(-dt / a.lag_time_constant)) * (cmd - prev)
+            if a.max_gimbal_acceleration > 0:
+                step = a.max_gimbal_acceleration * dt / max_rate
+                cmd = prev + np.clip(cmd - prev, -step, step)
+            out = np.clip(cmd, -1.0, 1.0)
+        if self.fault:
+            stuck = (self.fault_gimbal >= 0) & (steps - 1 >= self.fault_step)
+            if stuck.any():
+                out = np.array(out, dtype=np.float64)
+                out[stuck, self.fault_gimbal[stuck]] = 0.0
+        return out
+
+    def commit(self, applied: np.ndarray, keep: np.ndarray | None = None) -> None:
+        """Remember the rates applied this step (the lag's and limit's previous rates)."""
+        if self.actuator:
+            if keep is None:
+                self.applied = np.array(applied, dtype=np.float64)
+            else:
+                self.applied = np.where(keep[:, None], applied, self.applied)
+
+    def torque(self, x: np.ndarray) -> np.ndarray | None:
+        """The disturbance torque (N m, body axes) at states ``x`` ``(N, 11)``, or None."""
+        d = self.disturbance
+        if not d:
+            return None
+        tau = self.torque_const.copy()
+        if d.gravity_gradient_rate > 0:
+            r = np.einsum("nij,nj->ni", physics.dcm(x[:, L.Q]), self.nadir)
+            inertia = (self.inertia if self.uncertainty else
+                       np.broadcast_to(self.config.spacecraft.inertia, (self.n, 3, 3)))  # fmt: skip
+            ir = np.einsum("nij,nj->ni", inertia, r)
+            tau += 3.0 * d.gravity_gradient_rate**2 * np.cross(r, ir)
+        return tau
+
+    def sense(
+        self, y: np.ndarray, obs: np.ndarray, steps: np.ndarray, rows: Any = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(y_measured, obs_measured)``: the kernel output and observation of envs ``rows``
+        (default all) with the measured error quaternion, error angle and body rate; the
+        arrays given are not modified (the truth stays in ``y``)."""
+        if not self.sensing:
+            return y, obs
+        rows = np.arange(self.n) if rows is None else rows
+        k = np.clip(np.asarray(steps), 0, self.noise.shape[1] - 1)
+        z = self.noise[rows, k]
+        # measured attitude q (x) dq: the error conj(q_m) (x) q_t = conj(dq) (x) e
+        dq = _small_rotation(self.att_bias[rows] + z[:, :3])
+        e = physics.quaternion_multiply(physics.quaternion_conjugate(dq), y[:, L.ERR_Q])
+        e = np.where(e[:, :1] < 0, -e, e)
+        w = y[:, L.OMEGA] + self.rate_bias[rows] + z[:, 3:]
+        ym = y.copy()
+        ym[:, L.ERR_Q] = e
+        ym[:, L.ERR_ANGLE] = 2.0 * np.arctan2(np.linalg.norm(e[:, 1:], axis=1), e[:, 0])
+        ym[:, L.OMEGA] = w
+        om = obs.copy()
+        om[:, L.OBS.error_quaternion] = e
+        bound = self.config.omega_bound
+        om[:, L.OBS.omega] = np.clip(w, -bound, bound)
+        return ym, om
+
+    def info(self, idx: Any = slice(None)) -> dict[str, Any]:
+        """What was drawn for envs ``idx`` (``info["task"]``), as new arrays."""
+        out: dict[str, Any] = {}
+        if self.uncertainty:
+            out["inertia"] = self.inertia[idx].copy()
+            out["wheel_momentum"] = self.wheel_momentum[idx].copy()
+            out["pyramid_angle_deg"] = np.degrees(self.pyramid_angle[idx])
+        if self.sensing:
+            out["attitude_bias_deg"] = np.degrees(np.linalg.norm(self.att_bias[idx], axis=-1))
+            out["rate_bias"] = self.rate_bias[idx].copy()
+        if self.disturbance:
+            out["constant_torque"] = self.torque_const[idx].copy()
+            out["nadir_inertial"] = self.nadir[idx].copy()
+        if self.fault:
+            g = self.fault_gimbal[idx].copy()
+            out["fault_gimbal"] = g
+            out["fault_time"] = np.where(g >= 0, self.fault_step[idx] * self.config.dt, np.nan)
+        return out
