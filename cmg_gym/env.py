@@ -304,14 +304,17 @@ class CMGSlewV1Env(CMGSlewEnv):
 
     | Term | Value | Default |
     |------|-------|---------|
-    | ``attitude`` | ``-attitude_weight * L(theta, attitude_scale_deg, 180 deg)`` | 1.0, scale 0.01 deg |
+    | ``attitude`` | ``-attitude_weight * (theta / pi + L(theta, attitude_scale_deg, 180 deg)) / 2`` | 1.0, scale 0.01 deg |
     | ``body_rate`` | ``-body_rate_weight * near * L(abs(omega), body_rate_scale, omega_bound)`` | 0.5, scale 1e-4 rad/s |
     | ``singularity`` | ``-singularity_weight * m_s / (m + m_s)``, ``m_s = singularity_threshold`` | 0.5, ``m_s`` 0.1 |
     | ``gimbal_return`` | ``-gimbal_return_weight * near * L(abs(wrap(sigma - sigma_0)), gimbal_return_scale_deg, 360 deg)`` | 0.5, scale 0.5 deg |
     | ``effort`` | ``-effort_weight * mean(a^2)`` | 0.01 |
     | ``smoothness`` | ``-smoothness_weight * mean((a - a_prev)^2) / 4`` | 0.05 |
 
-    The singularity term falls smoothly over all of ``m``: half its weight at
+    The attitude term is half linear (it pulls from far away, where a logarithm is
+    nearly flat) and half logarithmic (it keeps pulling to zero error: 0.01 deg still
+    costs 3.5% of the weight, against 0.006% in v0). The singularity term falls
+    smoothly over all of ``m``: half its weight at
     ``m = m_s``, a ninth at ``m = 0.8`` (a v0 agent sees no difference between
     ``m = 0.5`` and ``m = 0.9``). The rest and gimbal-return terms apply near the
     target only, so the slew itself may move the gimbals and the body freely. With

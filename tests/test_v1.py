@@ -133,9 +133,12 @@ def test_v1_reward_terms_have_their_documented_sign_and_scale() -> None:
     t = _terms(_y(zero, _yaw(errors)), zero)
     assert np.all(np.diff(t["attitude"]) < 0)
     np.testing.assert_allclose(t["attitude"][[0, 3]], [0.0, -cfg.attitude_weight], atol=1e-9)
-    # the log scale keeps pulling near zero: 0.01 deg costs log(2)/log(1 + 18000) of the weight
-    expected = -math.log(2.0) / math.log1p(180.0 / cfg.attitude_scale_deg)
+    # half linear, half log: 0.01 deg costs (0.01/180 + log(2)/log(1 + 18000)) / 2 of the weight,
+    # 0.035 of it: the log part keeps pulling near zero
+    theta = math.radians(0.01)
+    expected = -0.5 * (theta / math.pi + math.log(2.0) / math.log1p(180.0 / cfg.attitude_scale_deg))
     assert t["attitude"][1] == pytest.approx(expected, rel=1e-6)
+    assert -t["attitude"][1] > 0.03 * cfg.attitude_weight
     # Lower m, others equal: a lower singularity term, half the weight at m = m_s.
     sigma = np.array(
         [[0.0] * 4, [0.5, -0.5, 0.5, -0.5], [1.2, -1.2, 1.2, -1.2], [-1.5707963, 0, 1.5707963, 0]]
