@@ -2,19 +2,30 @@
 
 ``--policy`` is a classical name (:data:`baselines.policies.POLICY_NAMES`) or
 anything a loader of the ``cmg_gym.policy_loaders`` entry-point group accepts
-(training registers SB3 run directories and model zips). Loaders are tried in
-name order; each raises ``ValueError`` or ``FileNotFoundError`` for what it does
-not take.
+(training registers its agent directories, and SB3 zips with ``--trust``). Loaders
+are tried in name order; each raises ``ValueError`` or ``FileNotFoundError`` for
+what it does not take.
+
+A loader is called ``loader(spec, config)``, with the keywords ``env_id``, ``trust``
+and ``allow_env_mismatch`` added when its signature takes them. A loader may carry
+``loader.trained_env(spec) -> (env_id, env_kwargs) | None``, the env an agent was
+trained in (read without loading it): an agent is then evaluated in that env id and
+with those kwargs, its training scenario included, unless ``--env-id``,
+``--scenario`` or ``--env-kwarg`` say otherwise. A kwarg set to another value than
+the agent was trained with is refused by the loader unless ``--allow-env-mismatch``;
+the scenario is meant to vary and is always accepted.
 """
 
 from __future__ import annotations
 
 import argparse
 import ast
+import inspect
 import math
 from importlib.metadata import entry_points
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from baselines.evaluation import ENV_KWARGS, EvaluationResult, evaluate, yaw_offset_options
@@ -22,6 +33,8 @@ from baselines.policies import POLICY_NAMES, make_policy
 from baselines.policy import Policy
 from cmg_gym.config import SlewConfig
 from cmg_gym.scenarios import SCENARIOS
+
+DEFAULT_ENV_ID = "CMGSlew-v0"
 
 
 def parse_env_kwargs(items: list[str] | None) -> dict[str, Any]:
@@ -46,25 +59,65 @@ def parse_env_kwargs(items: list[str] | None) -> dict[str, Any]:
     return out
 
 
-def load_policy(spec: str, config: SlewConfig) -> tuple[Policy, str]:
+def _loaders() -> list[tuple[str, Any]]:
+    """``(name, loader)`` of the installed policy loaders in name order; the loader is the
+    ``ImportError`` instead where it cannot be imported."""
+    out: list[tuple[str, Any]] = []
+    for ep in sorted(entry_points(group="cmg_gym.policy_loaders"), key=lambda e: e.name):
+        try:
+            out.append((ep.name, ep.load()))
+        except ImportError as exc:
+            out.append((ep.name, exc))
+    return out
+
+
+def agent_env(spec: str) -> tuple[str, dict[str, Any]] | None:
+    """``(env_id, env_kwargs)`` the agent ``spec`` was trained with, from the first loader
+    whose ``trained_env`` knows it; ``None`` if none does (or it is a classical name)."""
+    if spec in POLICY_NAMES:
+        return None
+    for _, loader in _loaders():
+        reader = getattr(loader, "trained_env", None)
+        if reader is None:
+            continue
+        try:
+            found = reader(spec)
+        except (ValueError, FileNotFoundError):
+            continue  # the loader itself will say what is wrong
+        if found is not None:
+            return found
+    return None
+
+
+def _call(loader: Any, spec: str, config: Any, options: dict[str, Any]) -> Policy:
+    """``loader(spec, config, **options)``, or without the options it does not take."""
+    try:
+        params = inspect.signature(loader).parameters
+    except (TypeError, ValueError):
+        params = {}
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    kwargs = {k: v for k, v in options.items() if takes_any or k in params}
+    return loader(spec, config, **kwargs)
+
+
+def load_policy(spec: str, config: SlewConfig, **options: Any) -> tuple[Policy, str]:
     """A classical policy by name, or one from the first loader that accepts ``spec``.
 
-    Returns the policy and a label. ``ValueError`` says which names and loaders
-    were tried and why each declined.
+    ``options`` (``env_id``, ``trust``, ``allow_env_mismatch``) go to the loaders that
+    take them. Returns the policy and a label. ``ValueError`` says which names and
+    loaders were tried and why each declined.
     """
     if spec in POLICY_NAMES:
         return make_policy(spec, config), spec
     reasons = []
-    for ep in sorted(entry_points(group="cmg_gym.policy_loaders"), key=lambda e: e.name):
-        try:
-            loader = ep.load()
-        except ImportError as exc:
-            reasons.append(f"{ep.name}: unavailable ({exc})")
+    for name, loader in _loaders():
+        if isinstance(loader, ImportError):
+            reasons.append(f"{name}: unavailable ({loader})")
             continue
         try:
-            return loader(spec, config), spec
+            return _call(loader, spec, config, options), spec
         except (ValueError, FileNotFoundError) as exc:
-            reasons.append(f"{ep.name}: {exc}")
+            reasons.append(f"{name}: {exc}")
     tried = "; ".join(reasons) if reasons else "no loaders are installed"
     raise ValueError(
         f"policy: {spec!r} is not a classical policy ({', '.join(POLICY_NAMES)}) and no "
@@ -114,16 +167,40 @@ def summary(result: EvaluationResult) -> str:
     return "\n".join(lines)
 
 
+def _env_config(env_id: str, scenario: str, env_kwargs: dict[str, Any]) -> Any:
+    """The validated config of ``env_id`` with these arguments (errors name the argument)."""
+    try:
+        env = gym.make(env_id, disable_env_checker=True, scenario=scenario, **env_kwargs)
+    except gym.error.Error as exc:
+        raise ValueError(f"--env-id: {exc}") from None
+    except TypeError as exc:
+        raise ValueError(f"--env-kwarg: {exc}") from None
+    try:
+        return env.unwrapped.config
+    finally:
+        env.close()
+
+
 def run(args: argparse.Namespace) -> int:
     """The ``evaluate`` subcommand."""
-    from cmg_gym.cli import write_json
+    from cmg_gym.io import write_json
 
-    env_kwargs = parse_env_kwargs(args.env_kwarg)
-    config = SlewConfig(scenario=args.scenario, **env_kwargs)
+    overrides = parse_env_kwargs(args.env_kwarg)
+    env_id, scenario, env_kwargs = args.env_id, args.scenario, dict(overrides)
+    trained = agent_env(args.policy)
+    if trained is not None:
+        trained_kwargs = dict(trained[1])
+        trained_scenario = trained_kwargs.pop("scenario", None)
+        env_id = env_id or trained[0]
+        scenario = scenario or trained_scenario
+        env_kwargs = {**trained_kwargs, **overrides}
+    env_id = env_id or DEFAULT_ENV_ID
+    scenario = scenario or "paper"
+    config = _env_config(env_id, scenario, env_kwargs)
     options = None
     episodes = args.episodes
     if args.yaw_offsets_deg is not None:
-        if args.scenario not in ("paper", "paper_yaw_offset"):
+        if scenario not in ("paper", "paper_yaw_offset"):
             raise ValueError("--yaw-offsets-deg: only for the paper scenarios")
         options = yaw_offset_options(np.radians(args.yaw_offsets_deg))
         if episodes is not None and episodes != len(options):
@@ -131,16 +208,23 @@ def run(args: argparse.Namespace) -> int:
                 f"--episodes {episodes} disagrees with {len(options)} --yaw-offsets-deg values"
             )
         episodes = len(options)
-    policy, label = load_policy(args.policy, config)
+    policy, label = load_policy(
+        args.policy,
+        config,
+        env_id=env_id,
+        trust=args.trust,
+        allow_env_mismatch=args.allow_env_mismatch,
+    )
     result = evaluate(
         policy,
-        args.scenario,
+        scenario,
         episodes if episodes is not None else 10,
         args.seed,
         env_kwargs=env_kwargs,
         progress=not args.no_progress,
         options=options,
         policy_name=label,
+        env_id=env_id,
     )
     print(summary(result))
     if args.json:
@@ -155,15 +239,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="run one policy on a scenario: per-episode and aggregate numbers",
         description=(
             "Evaluate a classical policy or a trained agent on CMGSlew-v0 episodes seeded "
-            "seed, seed+1, ...; prints per-episode and aggregate numbers."
+            "seed, seed+1, ...; prints per-episode and aggregate numbers. A trained agent "
+            "is evaluated in the env id and env kwargs it was trained with (its scenario "
+            "included) unless --env-id, --scenario or --env-kwarg say otherwise."
         ),
     )
     p.add_argument(
         "--policy",
         required=True,
-        help=f"{', '.join(POLICY_NAMES)}, or a path a policy loader accepts (an SB3 run/zip)",
+        help=f"{', '.join(POLICY_NAMES)}, or a path a policy loader accepts (an agent directory)",
     )
-    p.add_argument("--scenario", default="paper", help=f"one of {', '.join(SCENARIOS)}")
+    p.add_argument(
+        "--scenario",
+        default=None,
+        help=f"one of {', '.join(SCENARIOS)} (default: the agent's training scenario, else paper)",
+    )
+    p.add_argument("--env-id", default=None, help="env id (default: the agent's, else CMGSlew-v0)")
     p.add_argument("--episodes", type=int, default=None, help="number of episodes (default 10)")
     p.add_argument("--seed", type=int, default=0, help="seed of episode 0 (default 0)")
     p.add_argument(
@@ -179,7 +270,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="append",
         default=None,
         metavar="KEY=VALUE",
-        help="CMGSlew-v0 keyword argument, repeatable (e.g. horizon=300)",
+        help="CMGSlew-v0 keyword argument, repeatable (e.g. horizon=300); for an agent, "
+        "one that differs from its training value needs --allow-env-mismatch",
+    )
+    p.add_argument(
+        "--trust",
+        action="store_true",
+        help="also load SB3 zips and pickles, which can run code: only files you made yourself",
+    )
+    p.add_argument(
+        "--allow-env-mismatch",
+        action="store_true",
+        help="evaluate an agent in env kwargs other than its training ones (with a warning)",
     )
     p.add_argument("--json", default=None, metavar="PATH", help="also write the numbers as JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

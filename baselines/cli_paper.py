@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from cmg_gym.cli import write_json
+from cmg_gym.io import write_json
 
 
 def register_optimize(subparsers: Any) -> None:

@@ -46,6 +46,10 @@ from cmg_gym.params import Maneuver
 ENV_KWARGS = frozenset(f.name for f in fields(SlewConfig)) - {"scenario"}
 """Keyword arguments of CMGSlew-v0 that ``env_kwargs`` may set."""
 
+MIN_MEASURE_TARGET = 0.1
+"""The trained agents' target beside success (``info["is_success"]``): the paper's slew
+with the singularity measure above this all along (``min m > 0.1``)."""
+
 _PAPER = Maneuver.paper()
 _PAPER_EULER = physics.quaternion_to_euler321(_PAPER.initial_attitude)
 
@@ -65,11 +69,13 @@ class EvaluationResult:
     (T+1, 4), ``gimbal_rates`` (T+1, 4; row k applied over the step ending at sample
     k, row 0 zero), ``quaternion`` (T+1, 4), ``omega`` (T+1, 3)."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    env_id: str = "CMGSlew-v0"
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON-ready summary (no trajectories)."""
         return {
             "policy": self.policy,
+            "env_id": self.env_id,
             "scenario": self.scenario,
             "seed": self.seed,
             "env_kwargs": {k: _plain(v) for k, v in self.env_kwargs.items()},
@@ -196,6 +202,7 @@ def evaluate(
     options: list[dict[str, Any]] | None = None,
     deterministic: bool = True,
     policy_name: str | None = None,
+    env_id: str = "CMGSlew-v0",
 ) -> EvaluationResult:
     """Run ``episodes`` episodes of ``scenario`` with ``policy``; episode i uses seed ``seed + i``.
 
@@ -205,7 +212,7 @@ def evaluate(
     their termination; the policy sees ``(episodes, 18)`` observations, with
     ``episode_start`` true on the first step. ``record`` keeps the trajectories.
     ``policy_name`` labels the result (default: the policy's ``name`` attribute or
-    class name).
+    class name). ``env_id``: any cmg-gym env id with a native batched twin.
     """
     if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
         raise ValueError(f"episodes: must be an integer >= 1, got {episodes!r}")
@@ -227,7 +234,9 @@ def evaluate(
     import cmg_gym  # noqa: F401  (registers CMGSlew-v0)
 
     label = policy_name or getattr(policy, "name", None) or type(policy).__name__
-    env = gym.make_vec("CMGSlew-v0", num_envs=n, scenario=scenario, **kwargs)
+    env = gym.make_vec(
+        env_id, num_envs=n, vectorization_mode="vector_entry_point", scenario=scenario, **kwargs
+    )
     try:
         result = _run(
             env, policy, label, scenario, n, int(seed), batched, progress, record, deterministic
@@ -235,6 +244,7 @@ def evaluate(
     finally:
         env.close()
     result.env_kwargs = kwargs
+    result.env_id = env_id
     return result
 
 

@@ -1,5 +1,11 @@
 """Open-loop gimbal-rate command generation (the paper's Formulation, Eqs. 1-8).
 
+This module owns the open-loop problem (:class:`OpenLoopProblem`), the one
+propagation of its kinematics (:func:`propagate_attitude`), the planned maneuver
+(:class:`OpenLoopSolution`), the optimizer of Eq. (8) (:func:`multistart`,
+:func:`refine_candidate` and :func:`optimize` on top of them) and the shipped plan
+of the paper's slew (:func:`paper_solution`).
+
 With no external torque the total inertial momentum ``H`` is constant (Eq. 2), so
 the body rate is a function of the attitude and the gimbal angles alone,
 ``omega = I^-1 (R(q) H - h(sigma))`` (Eq. 5), and a maneuver is planned from the
@@ -12,10 +18,12 @@ so they vanish at both ends (rest to rest, zero torque at the ends). The
 parameters maximize the smallest singularity measure along the maneuver (Eq. 8),
 solved by SLSQP in epigraph form: maximize ``z`` subject to ``m(sigma(tau_j)) >= z``
 on a grid, the final attitude equal to the target, and (optionally, on by
-default) the gimbals back at their initial angles. The linear conditions (Eq. 7,
-gimbal return) are eliminated by an orthonormal basis of their null space.
+default) the gimbals at given final angles (by default back at their initial
+ones). The linear conditions (Eq. 7, gimbal end angles) are eliminated by an
+orthonormal basis of their null space (plus a particular solution when the end
+angles differ from the initial ones).
 
-For ``H = 0`` (the paper's case) the kinematics ``q' = 0.5 T q (x) (0, omega(sigma))``
+For ``H = 0`` (the paper's case) the kinematics ``q' = 0.5 T W(omega(sigma)) q``
 are linear in ``q`` along a known ``sigma(tau)``, so one RK4 step is a 4x4 matrix
 and the whole maneuver a product of them: every finite-difference perturbation of
 the parameters is propagated in the same few batched numpy calls.
@@ -27,6 +35,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -42,6 +51,19 @@ FORMAT = "cmg-gym open-loop solution"
 FORMAT_VERSION = 1
 BOUNDARY_TOL = 1e-6
 """Largest boundary-condition residual a loaded or returned solution may have."""
+
+START_SCALE = 0.3
+"""Standard deviation of the random starts, in radians RMS of each basis profile."""
+COARSE_STEPS = 50
+"""RK4 steps (and grid of Eq. 8) of phase 1 of the multistart (at most the problem's)."""
+COARSE_FTOL = 1e-6
+COARSE_MAXITER = 100
+"""SLSQP tolerance and iteration limit of phase 1: loose, to sort the local optima."""
+FINE_FTOL = 1e-10
+FINE_MAXITER = 300
+"""SLSQP tolerance and iteration limit of phase 2, on the problem's own grid."""
+FEASIBILITY_TOL = 1e-9
+"""Largest final-attitude residual (and rate-limit violation per s of T) of a feasible run."""
 
 _FD_STEP = 1e-7
 _X_BOUND = 5.0
@@ -60,7 +82,9 @@ class OpenLoopProblem:
     ``duration`` T in s, ``total_momentum`` the constant inertial ``H`` (N m s, Eq. 2).
     ``degree`` N >= 4 is the highest power of tau in Eq. (6); ``steps`` the number of
     RK4 steps of the attitude propagation, whose nodes are also the grid of Eq. (8).
-    ``return_gimbals`` adds ``sigma(T) = sigma(0)``. ``rate_limit`` (rad/s) adds
+    ``return_gimbals`` adds ``sigma(T) = final_gimbal_angles``, by default (None) the
+    initial angles; a re-plan from a mid-maneuver state sets the angles where the
+    maneuver comes to rest (``h(sigma(T)) = R(q_T) H``). ``rate_limit`` (rad/s) adds
     ``|sigma_dot| <= rate_limit`` on the grid. ``final_time_bounds`` (s) makes T a free
     parameter in those bounds (``duration`` is then its initial guess); with
     ``min_measure`` set as well, the objective becomes the shortest T with
@@ -78,6 +102,7 @@ class OpenLoopProblem:
     degree: int = 4
     steps: int = 200
     return_gimbals: bool = True
+    final_gimbal_angles: np.ndarray | None = None
     rate_limit: float | None = None
     final_time_bounds: tuple[float, float] | None = None
     min_measure: float | None = None
@@ -91,6 +116,16 @@ class OpenLoopProblem:
                 raise ValueError(f"{name}: expected {size} finite numbers, got {arr.tolist()}")
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
+        if self.final_gimbal_angles is not None:
+            if not self.return_gimbals:
+                raise ValueError("final_gimbal_angles: only used with return_gimbals")
+            arr = np.array(self.final_gimbal_angles, dtype=np.float64)
+            if arr.shape != (4,) or not np.all(np.isfinite(arr)):
+                raise ValueError(
+                    f"final_gimbal_angles: expected 4 finite numbers, got {arr.tolist()}"
+                )
+            arr.setflags(write=False)
+            object.__setattr__(self, "final_gimbal_angles", arr)
         if not (isinstance(self.duration, (int, float)) and math.isfinite(self.duration)):
             raise ValueError(f"duration: must be a finite number, got {self.duration!r}")
         if self.duration <= 0:
@@ -135,6 +170,60 @@ class OpenLoopProblem:
             total_momentum=total,
             **kwargs,
         )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON-ready fields (as a solution file stores them)."""
+        return {
+            "initial_attitude": self.initial_attitude.tolist(),
+            "target_attitude": self.target_attitude.tolist(),
+            "duration_s": self.duration,
+            "initial_gimbal_angles": self.initial_gimbal_angles.tolist(),
+            "total_momentum": self.total_momentum.tolist(),
+            "inertia": self.spacecraft.inertia.tolist(),
+            "wheel_momentum": self.cluster.wheel_momentum,
+            "pyramid_angle": self.cluster.pyramid_angle,
+            "max_gimbal_rate": self.cluster.max_gimbal_rate,
+            "degree": self.degree,
+            "steps": self.steps,
+            "return_gimbals": self.return_gimbals,
+            "final_gimbal_angles": (
+                None if self.final_gimbal_angles is None else self.final_gimbal_angles.tolist()
+            ),
+            "rate_limit": self.rate_limit,
+            "final_time_bounds_s": (
+                None if self.final_time_bounds is None else list(self.final_time_bounds)
+            ),
+            "min_measure": self.min_measure,
+        }
+
+    @classmethod
+    def from_dict(cls, p: dict[str, Any]) -> OpenLoopProblem:
+        """The problem of :meth:`to_dict`'s fields."""
+        bounds = p["final_time_bounds_s"]
+        return cls(
+            initial_attitude=p["initial_attitude"],
+            target_attitude=p["target_attitude"],
+            duration=p["duration_s"],
+            initial_gimbal_angles=p["initial_gimbal_angles"],
+            total_momentum=p["total_momentum"],
+            spacecraft=Spacecraft(np.array(p["inertia"])),
+            cluster=CMGCluster(p["wheel_momentum"], p["pyramid_angle"], p["max_gimbal_rate"]),
+            degree=p["degree"],
+            steps=p["steps"],
+            return_gimbals=bool(p["return_gimbals"]),
+            # absent from files written before re-planning existed
+            final_gimbal_angles=p.get("final_gimbal_angles"),
+            rate_limit=p["rate_limit"],
+            final_time_bounds=None if bounds is None else tuple(bounds),
+            min_measure=p["min_measure"],
+        )
+
+    @property
+    def gimbal_target(self) -> np.ndarray:
+        """The gimbal angles ``return_gimbals`` asks for at T (rad)."""
+        if self.final_gimbal_angles is None:
+            return self.initial_gimbal_angles
+        return self.final_gimbal_angles
 
     @property
     def free_final_time(self) -> bool:
@@ -191,24 +280,25 @@ def _acceleration_basis(tau: np.ndarray, degree: int) -> np.ndarray:
 
 
 def _right_product_matrix(omega: np.ndarray) -> np.ndarray:
-    """``W`` with ``W q = q (x) (0, omega)``, ``(..., 4, 4)``; Eq. (12) is ``q_dot = 0.5 W q``."""
+    """``W`` with ``W q = q (x) (0, omega) = H(q)^T omega``, ``(..., 4, 4)``: Eq. (12) is
+    ``q_dot = 0.5 W q``, written so that its linearity in ``q`` shows."""
     w1, w2, w3 = np.moveaxis(omega, -1, 0)
     z = np.zeros_like(w1)
     rows = ((z, -w1, -w2, -w3), (w1, z, w3, -w2), (w2, -w3, z, w1), (w3, w2, -w1, z))
     return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
 
 
-def _rk4_transition(a0: np.ndarray, am: np.ndarray, a1: np.ndarray, h: float) -> np.ndarray:
-    """One classical RK4 step of the linear ODE ``q' = A(tau) q`` as a matrix.
-
-    ``a0``, ``am``, ``a1``: ``A`` at the step's start, midpoint and end, ``(..., 4, 4)``.
-    """
-    eye = np.eye(4)
-    k1 = a0
-    k2 = am @ (eye + 0.5 * h * k1)
-    k3 = am @ (eye + 0.5 * h * k2)
-    k4 = a1 @ (eye + h * k3)
-    return eye + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+def _rk4_step(
+    x: np.ndarray, rate: Callable[[np.ndarray, int], np.ndarray], h: np.ndarray | float
+) -> np.ndarray:
+    """One classical RK4 step of ``x' = rate(x, stage)``, stage 0, 1, 2 being the step's
+    start, midpoint and end. With ``x`` the identity and a rate linear in ``x`` this is
+    the step's transition matrix."""
+    k1 = rate(x, 0)
+    k2 = rate(x + 0.5 * h * k1, 1)
+    k3 = rate(x + 0.5 * h * k2, 1)
+    k4 = rate(x + h * k3, 2)
+    return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 def _chain_product(phi: np.ndarray) -> np.ndarray:
@@ -223,50 +313,81 @@ def _chain_product(phi: np.ndarray) -> np.ndarray:
     return phi[..., 0, :, :]
 
 
-def _body_rate(
-    q: np.ndarray | None, sigma: np.ndarray, problem: OpenLoopProblem, zero_h: bool
-) -> np.ndarray:
-    """``omega = I^-1 (R(q) H - h(sigma))`` (Eq. 5)."""
+def _body_rate(q: np.ndarray | None, sigma: np.ndarray, problem: OpenLoopProblem) -> np.ndarray:
+    """``omega = I^-1 (R(q) H - h(sigma))`` (Eq. 5); ``q`` is not needed when ``H = 0``."""
     h = physics.cmg_momentum(sigma, problem.cluster)
-    if zero_h:
+    if problem.zero_momentum:
         return -h @ problem.spacecraft.inertia_inv.T
     return physics.body_rate_from_momentum(
         q, problem.total_momentum, h, problem.spacecraft.inertia_inv
     )
 
 
-def _final_attitude(
-    sigma_stages: np.ndarray, final_time: np.ndarray, problem: OpenLoopProblem
-) -> np.ndarray:
-    """RK4 over the grid for a batch of gimbal-angle histories; the final quaternion.
-
-    ``sigma_stages`` (P, 2M+1, 4): angles at tau = j / (2M), i.e. at every RK4 stage
-    time; ``final_time`` (P,) s. Returns (P, 4), normalized.
-    """
-    m = problem.steps
-    h = 1.0 / m
-    q0 = np.asarray(problem.initial_attitude)
-    if problem.zero_momentum:
-        omega = _body_rate(None, sigma_stages, problem, zero_h=True)
-        a = 0.5 * final_time[:, None, None, None] * _right_product_matrix(omega)
-        phi = _rk4_transition(a[:, 0:-1:2], a[:, 1::2], a[:, 2::2], h)
-        q = _chain_product(phi) @ q0
-    else:
-        q = np.broadcast_to(q0, (sigma_stages.shape[0], 4)).copy()
-        scale = 0.5 * final_time[:, None]
-        for n in range(m):
-            s0, sm, s1 = (sigma_stages[:, 2 * n + i] for i in range(3))
-
-            def f(qq: np.ndarray, ss: np.ndarray) -> np.ndarray:
-                w = _body_rate(qq, ss, problem, zero_h=False)
-                return scale * (_right_product_matrix(w) @ qq[..., None])[..., 0]
-
-            k1 = f(q, s0)
-            k2 = f(q + 0.5 * h * k1, sm)
-            k3 = f(q + 0.5 * h * k2, sm)
-            k4 = f(q + h * k3, s1)
-            q = q + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+def _normalized(q: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def propagate_attitude(
+    problem: OpenLoopProblem,
+    sigma: np.ndarray,
+    final_time: np.ndarray | float,
+    initial: np.ndarray | None = None,
+    step: np.ndarray | float | None = None,
+    nodes: bool = False,
+) -> np.ndarray:
+    """The attitude along gimbal-angle histories by Eq. (5): classical RK4 in normalized time.
+
+    ``sigma`` ``(..., 2M+1, 4)``: the gimbal angles at every stage time of M RK4 steps
+    (the nodes and the midpoints between them). ``final_time`` T (s), ``initial`` (the
+    quaternion at the first node, default the problem's initial attitude) and ``step``
+    (h in normalized time, default ``1 / M``) broadcast over the leading axes. Returns
+    the unit quaternion at the last node ``(..., 4)``, or with ``nodes`` at every node
+    ``(..., M+1, 4)``.
+
+    Per unit tau the attitude obeys Eq. (12), ``q' = 0.5 T W(omega) q``, with the body
+    rate of Eq. (5). When ``H = 0`` the rate ``-I^-1 h(sigma)`` does not depend on
+    ``q``: the equation is linear, each step a 4x4 matrix, and every step of every
+    history is formed in one batch (without ``nodes``, multiplied in a tree).
+    Otherwise the steps run in turn, ``q`` renormalized at each node since ``R(q)`` in
+    Eq. (5) is a rotation only for a unit ``q``. This is the only propagation of the
+    plan's kinematics: the optimizer's constraint, the stored reference and its
+    evaluation between nodes all call it.
+    """
+    sigma = np.asarray(sigma, dtype=np.float64)
+    m = (sigma.shape[-2] - 1) // 2
+    if sigma.shape[-1] != 4 or sigma.shape[-2] != 2 * m + 1 or m < 1:
+        raise ValueError(f"sigma: expected (..., 2M+1, 4) stage angles, got {sigma.shape}")
+    scale = 0.5 * np.asarray(final_time, dtype=np.float64)
+    q0 = problem.initial_attitude if initial is None else np.asarray(initial, dtype=np.float64)
+    h: np.ndarray | float = 1.0 / m if step is None else np.asarray(step, dtype=np.float64)
+    stage = (slice(0, -1, 2), slice(1, None, 2), slice(2, None, 2))
+    if problem.zero_momentum:
+        a = scale[..., None, None, None] * _right_product_matrix(_body_rate(None, sigma, problem))
+        a_stages = [a[..., s, :, :] for s in stage]
+        hs = h if step is None else h[..., None, None, None]
+        phi = _rk4_step(np.eye(4), lambda x, i: a_stages[i] @ x, hs)
+        if not nodes:
+            return _normalized((_chain_product(phi) @ q0[..., None])[..., 0])
+        q = np.broadcast_to(q0, phi.shape[:-3] + (4,))
+        out = [q]
+        for n in range(m):
+            q = _normalized((phi[..., n, :, :] @ q[..., None])[..., 0])
+            out.append(q)
+        return np.stack(out, axis=-2)
+    s_stages = [sigma[..., s, :] for s in stage]
+    scale = scale[..., None]
+    hs = h if step is None else h[..., None]
+    q = np.broadcast_to(q0, np.broadcast_shapes(q0.shape, sigma.shape[:-2] + (4,)))
+    out = [q]
+    for n in range(m):
+
+        def rate(qq: np.ndarray, i: int, n: int = n) -> np.ndarray:
+            w = _body_rate(qq, s_stages[i][..., n, :], problem)
+            return scale * (_right_product_matrix(w) @ qq[..., None])[..., 0]
+
+        q = _normalized(_rk4_step(q, rate, hs))
+        out.append(q)
+    return np.stack(out, axis=-2) if nodes else q
 
 
 def attitude_residual(q_final: np.ndarray, q_target: np.ndarray) -> np.ndarray:
@@ -355,47 +476,11 @@ class OpenLoopSolution:
     # -- attitude ------------------------------------------------------------
 
     def _attitude_table(self) -> np.ndarray:
-        """Quaternions at the nodes of a fine grid (0.1 s or finer), by RK4 (Eq. 5)."""
+        """Quaternions at the nodes of a fine grid (0.1 s or finer), by Eq. (5)."""
         n = _table_steps(self.problem, self.final_time)
         tau = np.linspace(0.0, 1.0, 2 * n + 1)
         sigma = self.gimbal_angles(tau * self.final_time)
-        p = self.problem
-        q = np.empty((n + 1, 4))
-        q[0] = p.initial_attitude
-        h = 1.0 / n
-        if p.zero_momentum:
-            a = 0.5 * self.final_time * _right_product_matrix(_body_rate(None, sigma, p, True))
-            phi = _rk4_transition(a[0:-1:2], a[1::2], a[2::2], h)
-            for i in range(n):
-                q[i + 1] = phi[i] @ q[i]
-                q[i + 1] /= np.linalg.norm(q[i + 1])
-        else:
-            for i in range(n):
-                q[i + 1] = self._rk4_step(q[i : i + 1], tau[2 * i : 2 * i + 1], h)[0]
-        return q
-
-    def _rk4_step(self, q: np.ndarray, tau: np.ndarray, h: np.ndarray | float) -> np.ndarray:
-        """One RK4 step of Eq. (5) in normalized time from ``(q, tau)`` over ``h``."""
-        p = self.problem
-        zero_h = p.zero_momentum
-        h = np.asarray(h, dtype=np.float64)[..., None]
-
-        def f(qq: np.ndarray, tt: np.ndarray) -> np.ndarray:
-            w = _body_rate(qq, self.gimbal_angles(tt * self.final_time), p, zero_h)
-            return (
-                0.5
-                * self.final_time
-                * physics.quaternion_multiply(
-                    qq, np.concatenate([np.zeros(w.shape[:-1] + (1,)), w], axis=-1)
-                )
-            )
-
-        k1 = f(q, tau)
-        k2 = f(q + 0.5 * h * k1, tau + 0.5 * h[..., 0])
-        k3 = f(q + 0.5 * h * k2, tau + 0.5 * h[..., 0])
-        k4 = f(q + h * k3, tau + h[..., 0])
-        out = q + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-        return out / np.linalg.norm(out, axis=-1, keepdims=True)
+        return propagate_attitude(self.problem, sigma, self.final_time, nodes=True)
 
     def quaternion(self, t: np.ndarray | float) -> np.ndarray:
         """Reference attitude ``q_ref(t)``, ``(..., 4)``: the stored fine-grid node at or
@@ -404,7 +489,12 @@ class OpenLoopSolution:
         n = self._table.shape[0] - 1
         idx = np.minimum(np.floor(tau * n).astype(int), n - 1)
         tau0 = idx / n
-        return self._rk4_step(self._table[idx], tau0, tau - tau0)
+        h = tau - tau0
+        stages = tau0[..., None] + h[..., None] * np.array([0.0, 0.5, 1.0])
+        sigma = self.gimbal_angles(stages * self.final_time)
+        return propagate_attitude(
+            self.problem, sigma, self.final_time, initial=self._table[idx], step=h
+        )
 
     def body_rate(self, t: np.ndarray | float) -> np.ndarray:
         """Reference body rate ``omega_ref(t) = I^-1 (R H - h)`` (rad/s), ``(..., 3)`` (Eq. 5)."""
@@ -434,7 +524,7 @@ class OpenLoopSolution:
         }
         if p.return_gimbals:
             res["gimbal_return"] = float(
-                np.max(np.abs(self.gimbal_angles(t_end) - p.initial_gimbal_angles))
+                np.max(np.abs(self.gimbal_angles(t_end) - p.gimbal_target))
             )
         return res
 
@@ -452,29 +542,10 @@ class OpenLoopSolution:
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready description: the problem, the coefficients and the diagnostics."""
-        p = self.problem
         return {
             "format": FORMAT,
             "version": FORMAT_VERSION,
-            "problem": {
-                "initial_attitude": p.initial_attitude.tolist(),
-                "target_attitude": p.target_attitude.tolist(),
-                "duration_s": p.duration,
-                "initial_gimbal_angles": p.initial_gimbal_angles.tolist(),
-                "total_momentum": p.total_momentum.tolist(),
-                "inertia": p.spacecraft.inertia.tolist(),
-                "wheel_momentum": p.cluster.wheel_momentum,
-                "pyramid_angle": p.cluster.pyramid_angle,
-                "max_gimbal_rate": p.cluster.max_gimbal_rate,
-                "degree": p.degree,
-                "steps": p.steps,
-                "return_gimbals": p.return_gimbals,
-                "rate_limit": p.rate_limit,
-                "final_time_bounds_s": (
-                    None if p.final_time_bounds is None else list(p.final_time_bounds)
-                ),
-                "min_measure": p.min_measure,
-            },
+            "problem": self.problem.to_dict(),
             "final_time_s": self.final_time,
             "coefficients": self.coefficients.tolist(),
             "diagnostics": self.diagnostics,
@@ -490,23 +561,7 @@ class OpenLoopSolution:
                     f"not a '{FORMAT}' version {FORMAT_VERSION} file "
                     f"(format={data.get('format')!r}, version={data.get('version')!r})"
                 )
-            p = data["problem"]
-            bounds = p["final_time_bounds_s"]
-            problem = OpenLoopProblem(
-                initial_attitude=p["initial_attitude"],
-                target_attitude=p["target_attitude"],
-                duration=p["duration_s"],
-                initial_gimbal_angles=p["initial_gimbal_angles"],
-                total_momentum=p["total_momentum"],
-                spacecraft=Spacecraft(np.array(p["inertia"])),
-                cluster=CMGCluster(p["wheel_momentum"], p["pyramid_angle"], p["max_gimbal_rate"]),
-                degree=p["degree"],
-                steps=p["steps"],
-                return_gimbals=bool(p["return_gimbals"]),
-                rate_limit=p["rate_limit"],
-                final_time_bounds=None if bounds is None else tuple(bounds),
-                min_measure=p["min_measure"],
-            )
+            problem = OpenLoopProblem.from_dict(data["problem"])
             sol = cls(problem, data["coefficients"], data["final_time_s"], data["diagnostics"])
         except (KeyError, TypeError, ValueError) as exc:
             detail = f"missing field {exc}" if isinstance(exc, KeyError) else str(exc)
@@ -522,7 +577,7 @@ class OpenLoopSolution:
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the solution as JSON (atomically)."""
-        from cmg_gym.cli import write_json
+        from cmg_gym.io import write_json
 
         return write_json(path, self.to_dict())
 
@@ -561,7 +616,14 @@ def describe(problem: OpenLoopProblem) -> str:
 
 
 class _Transcription:
-    """The SLSQP variables ``v = [x (r*4), z, (T)]`` and the constraint functions."""
+    """The SLSQP variables ``v = [x (r*4), z, (T)]`` and the constraint functions.
+
+    The coefficients of Eq. (6) are ``offset + basis x``: ``basis`` spans those meeting
+    the linear end conditions with zero right-hand side, ``offset`` (None when the
+    gimbals return to their initial angles) is the least-norm coefficient set that
+    turns the gimbals to ``final_gimbal_angles``. The basis depends on the degree and
+    ``return_gimbals`` only, so variables carry over between grids (phase 1 -> 2).
+    """
 
     def __init__(self, problem: OpenLoopProblem) -> None:
         self.problem = problem
@@ -582,6 +644,20 @@ class _Transcription:
         self.g_stages = _angle_basis(tau_stages, problem.degree) @ self.basis
         self.g_nodes = self.g_stages[::2]
         self.rate_nodes = _rate_basis(tau_stages[::2], problem.degree) @ self.basis
+        self.offset: np.ndarray | None = None
+        self.sigma_stages = problem.initial_gimbal_angles
+        self.sigma_nodes0 = problem.initial_gimbal_angles
+        self.rate_nodes0: np.ndarray | float = 0.0
+        if problem.final_gimbal_angles is not None:
+            k = np.arange(1, problem.degree + 1, dtype=np.float64)
+            rows = np.array([np.ones(problem.degree), 1.0 / (k + 1.0)])
+            turn = problem.final_gimbal_angles - problem.initial_gimbal_angles
+            self.offset = np.linalg.pinv(rows) @ np.stack([np.zeros(4), turn])
+            self.sigma_stages = self.sigma_stages + (
+                _angle_basis(tau_stages, problem.degree) @ self.offset
+            )
+            self.sigma_nodes0 = self.sigma_stages[::2]
+            self.rate_nodes0 = _rate_basis(tau_stages[::2], problem.degree) @ self.offset
         self._cache_key: bytes | None = None
         self._cache: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -591,7 +667,21 @@ class _Transcription:
         return x, v[self.nx], float(t_final)
 
     def coefficients(self, v: np.ndarray) -> np.ndarray:
-        return self.basis @ self.split(v)[0]
+        c = self.basis @ self.split(v)[0]
+        return c if self.offset is None else c + self.offset
+
+    def parameters(self, coefficients: np.ndarray) -> np.ndarray:
+        """The basis parameters ``x`` (r*4,) closest (least squares) to Eq. (6)
+        coefficients ``(N, 4)``, inside the box of :meth:`bounds`."""
+        c = np.asarray(coefficients, dtype=np.float64)
+        if c.shape != (self.problem.degree, 4) or not np.all(np.isfinite(c)):
+            raise ValueError(
+                f"initial: expected ({self.problem.degree}, 4) finite coefficients, got {c.shape}"
+            )
+        if self.offset is not None:
+            c = c - self.offset
+        x = np.linalg.lstsq(self.basis, c, rcond=None)[0]
+        return np.clip(x.reshape(-1), -_X_BOUND, _X_BOUND)
 
     def _attitude(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Attitude residual (3,) and its Jacobian (3, nv) by batched forward differences."""
@@ -608,10 +698,10 @@ class _Transcription:
             ts = t_final * (1.0 + dx[:, self.nx])
         else:
             ts = np.full(dx.shape[0], t_final)
-        sigma = self.problem.initial_gimbal_angles + np.einsum(
+        sigma = self.sigma_stages + np.einsum(
             "sr,prg->psg", self.g_stages, xs.reshape(-1, self.r, 4)
         )
-        qf = _final_attitude(sigma, ts, self.problem)
+        qf = propagate_attitude(self.problem, sigma, ts)
         res = attitude_residual(qf, self.problem.target_attitude)
         jac = np.zeros((3, self.nv))
         d = (res[1:] - res[0]).T / _FD_STEP
@@ -629,7 +719,7 @@ class _Transcription:
 
     def sigma_nodes(self, v: np.ndarray) -> np.ndarray:
         x = self.split(v)[0]
-        return self.problem.initial_gimbal_angles + self.g_nodes @ x
+        return self.sigma_nodes0 + self.g_nodes @ x
 
     def measure(self, v: np.ndarray) -> np.ndarray:
         """``m(sigma(tau_j)) - z`` on the nodes (Eq. 8 in epigraph form)."""
@@ -649,7 +739,7 @@ class _Transcription:
     def rate(self, v: np.ndarray) -> np.ndarray:
         """``rate_limit T -+ d sigma / d tau >= 0`` on the nodes."""
         x, _, t_final = self.split(v)
-        d = (self.rate_nodes @ x).reshape(-1)
+        d = (self.rate_nodes @ x + self.rate_nodes0).reshape(-1)
         lim = self.problem.rate_limit * t_final
         return np.concatenate([lim - d, lim + d])
 
@@ -712,7 +802,41 @@ class _Transcription:
         return v
 
 
-def _run_start(tr: _Transcription, v0: np.ndarray, ftol: float, maxiter: int) -> dict[str, Any]:
+@dataclass(frozen=True, eq=False)
+class Candidate:
+    """One SLSQP run of Eq. (8) from one start: the local optimum it reached.
+
+    ``problem``: the problem it was solved on (for phase 1, its coarse-grid copy).
+    ``variables``: the SLSQP variables ``[x, z, (T)]`` (``x`` the parameters of the
+    scaled constraint basis, radians RMS of gimbal-angle profile; ``z`` the epigraph
+    variable; T the final time, when free), polished onto the final-attitude
+    constraint; :func:`refine_candidate` restarts from them. ``coefficients`` (N, 4)
+    and ``final_time`` (s): the plan they stand for. ``objective``: ``-min m`` on the
+    grid, or ``T / duration`` for minimum time; ``min_measure``: the grid's min m;
+    ``feasible``: every constraint met (:data:`FEASIBILITY_TOL`); ``success``,
+    ``iterations``, ``message``: SLSQP's own report.
+    """
+
+    problem: OpenLoopProblem
+    variables: np.ndarray
+    coefficients: np.ndarray
+    final_time: float
+    objective: float
+    min_measure: float
+    feasible: bool
+    success: bool
+    iterations: int
+    message: str
+
+    def solution(self, diagnostics: dict[str, Any] | None = None) -> OpenLoopSolution:
+        """The candidate as a plan of its problem (as solved: not polished onto the
+        solution's finer attitude grid, which :func:`optimize` does for its winner)."""
+        return OpenLoopSolution(
+            self.problem, self.coefficients, self.final_time, dict(diagnostics or {})
+        )
+
+
+def _run(tr: _Transcription, v0: np.ndarray, ftol: float, maxiter: int) -> Candidate:
     """One SLSQP run, polished onto the attitude constraint, with its outcome."""
     problem = tr.problem
     out = minimize(
@@ -725,9 +849,9 @@ def _run_start(tr: _Transcription, v0: np.ndarray, ftol: float, maxiter: int) ->
         options={"maxiter": maxiter, "ftol": ftol},
     )
     v = tr.polish(out.x)
-    feasible = bool(np.max(np.abs(tr.attitude_fun(v))) < 1e-9)
+    feasible = bool(np.max(np.abs(tr.attitude_fun(v))) < FEASIBILITY_TOL)
     if problem.rate_limit is not None:
-        feasible &= bool(np.min(tr.rate(v)) > -1e-9 * problem.duration)
+        feasible &= bool(np.min(tr.rate(v)) > -FEASIBILITY_TOL * problem.duration)
     # recomputed after polishing: the epigraph variable z may lag the true minimum
     z = float(np.min(tr.measure(v)) + v[tr.nx])
     if problem.min_measure is not None:
@@ -735,91 +859,138 @@ def _run_start(tr: _Transcription, v0: np.ndarray, ftol: float, maxiter: int) ->
         value = float(v[tr.nx + 1] / problem.duration)
     else:
         value = -z
-    return {
-        "v": v,
-        "objective": value,
-        "min_measure": z,
-        "feasible": feasible,
-        "success": bool(out.success),
-        "iterations": int(out.nit),
-        "message": str(out.message),
-    }
+    return Candidate(
+        problem=problem,
+        variables=v,
+        coefficients=tr.coefficients(v),
+        final_time=tr.split(v)[2],
+        objective=value,
+        min_measure=z,
+        feasible=feasible,
+        success=bool(out.success),
+        iterations=int(out.nit),
+        message=str(out.message),
+    )
+
+
+def _count(value: Any, name: str, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name}: must be an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+def multistart(
+    problem: OpenLoopProblem,
+    starts: int = 32,
+    seed: int = 0,
+    scale: float = START_SCALE,
+    coarse_steps: int = COARSE_STEPS,
+    initial: np.ndarray | None = None,
+    progress: bool = False,
+) -> list[Candidate]:
+    """Phase 1 of Eq. (8): one SLSQP run per start, on a coarse grid, to a loose tolerance.
+
+    The grid has ``min(coarse_steps, problem.steps)`` RK4 steps; the tolerance is
+    :data:`COARSE_FTOL`, at most :data:`COARSE_MAXITER` iterations. The starts are
+    first the warm starts ``initial`` (Eq. 6 coefficients ``(N, 4)`` or ``(k, N, 4)``,
+    e.g. a previous plan's, projected onto this problem's end conditions), then
+    ``starts`` random ones drawn ``N(0, scale^2)`` (radians RMS of each basis profile)
+    from ``numpy.random.default_rng(seed)``. Returns one :class:`Candidate` per start,
+    in that order, feasible or not; :func:`refine_candidate` is phase 2.
+    """
+    warm = np.zeros((0, problem.degree, 4)) if initial is None else np.asarray(initial, float)
+    if warm.ndim == 2:
+        warm = warm[None]
+    if warm.ndim != 3:
+        raise ValueError(f"initial: expected (N, 4) or (k, N, 4) coefficients, got {warm.shape}")
+    _count(starts, "starts", 0 if warm.shape[0] else 1)
+    if not scale > 0:
+        raise ValueError(f"scale: must be > 0, got {scale}")
+    coarse = _Transcription(replace(problem, steps=min(coarse_steps, problem.steps)))
+    rng = np.random.default_rng(seed)
+    guesses = [coarse.parameters(c) for c in warm]
+    guesses += list(rng.normal(scale=scale, size=(starts, coarse.nx)))
+    iterator: Any = guesses
+    if progress:
+        from tqdm import tqdm
+
+        iterator = tqdm(guesses, desc="open-loop starts", unit="start", leave=False)
+    return [_run(coarse, coarse.initial(x), COARSE_FTOL, COARSE_MAXITER) for x in iterator]
+
+
+def refine_candidate(problem: OpenLoopProblem, candidate: Candidate) -> Candidate:
+    """Phase 2 of Eq. (8): SLSQP restarted from ``candidate`` on ``problem``'s own grid,
+    to :data:`FINE_FTOL` (at most :data:`FINE_MAXITER` iterations). ``problem`` must be
+    the candidate's up to the grid (``steps``)."""
+    if replace(candidate.problem, steps=problem.steps).to_dict() != problem.to_dict():
+        raise ValueError(
+            "candidate: solved for another problem than the one to refine on "
+            f"({describe(candidate.problem)} vs {describe(problem)})"
+        )
+    return _run(_Transcription(problem), candidate.variables, FINE_FTOL, FINE_MAXITER)
 
 
 def optimize(
     problem: OpenLoopProblem,
     starts: int = 32,
     seed: int = 0,
-    scale: float = 0.3,
+    scale: float = START_SCALE,
     refine: int = 3,
-    coarse_steps: int = 50,
+    coarse_steps: int = COARSE_STEPS,
     tol: float = 1e-3,
     progress: bool = False,
+    initial: np.ndarray | None = None,
 ) -> OpenLoopSolution:
     """Solve Eq. (8) by SLSQP, multi-start, in two phases.
 
-    Phase 1 runs every start on a coarse grid (``coarse_steps`` RK4 steps, loose
-    tolerance); starts are drawn ``N(0, scale^2)`` (radians RMS of each basis
-    profile) from ``numpy.random.default_rng(seed)``. Phase 2 re-solves the
-    ``refine`` best feasible ones on the problem's own grid to tight tolerance; the
-    best that meets every boundary condition wins. ``diagnostics`` reports each
-    start's phase-1 objective, how many starts came within ``tol`` of the best
-    (an objective is ``-min m``, or ``T / duration`` for minimum time), iterations,
-    success flags, constraint residuals and the wall time. Raises ``RuntimeError``
-    when no start reaches a feasible maneuver.
+    Phase 1 is :func:`multistart` (``initial`` warm starts, then ``starts`` random
+    ones). Phase 2 (:func:`refine_candidate`) re-solves the ``refine`` best feasible
+    ones on the problem's own grid to tight tolerance; the best that meets every
+    boundary condition wins. ``diagnostics`` reports each start's phase-1 objective,
+    how many starts came within ``tol`` of the best (an objective is ``-min m``, or
+    ``T / duration`` for minimum time), iterations, success flags, constraint
+    residuals and the wall time. Raises ``RuntimeError`` when no start reaches a
+    feasible maneuver.
     """
-    if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or starts < 1:
-        raise ValueError(f"starts: must be an integer >= 1, got {starts!r}")
-    if isinstance(refine, bool) or not isinstance(refine, (int, np.integer)) or refine < 1:
-        raise ValueError(f"refine: must be an integer >= 1, got {refine!r}")
-    if not scale > 0:
-        raise ValueError(f"scale: must be > 0, got {scale}")
+    refine = _count(refine, "refine", 1)
     t0 = time.perf_counter()
-    coarse = _Transcription(replace(problem, steps=min(coarse_steps, problem.steps)))
-    fine = _Transcription(problem)
-    rng = np.random.default_rng(seed)
-    guesses = rng.normal(scale=scale, size=(starts, coarse.nx))
-    iterator: Any = range(starts)
-    if progress:
-        from tqdm import tqdm
-
-        iterator = tqdm(iterator, desc="open-loop starts", unit="start")
-    runs = [_run_start(coarse, coarse.initial(guesses[i]), 1e-6, 100) for i in iterator]
-    ok = sorted((r for r in runs if r["feasible"]), key=lambda r: r["objective"])
-    refined = [_run_start(fine, r["v"], 1e-10, 300) for r in ok[:refine]]
-    good = [r for r in refined if r["feasible"]]
+    runs = multistart(problem, starts, seed, scale, coarse_steps, initial, progress)
+    ok = sorted((r for r in runs if r.feasible), key=lambda r: r.objective)
+    refined = [refine_candidate(problem, r) for r in ok[:refine]]
+    good = [r for r in refined if r.feasible]
     if not good:
         raise RuntimeError(
-            f"optimize: none of {starts} starts reached a feasible maneuver for "
+            f"optimize: none of {len(runs)} starts reached a feasible maneuver for "
             f"{describe(problem)}; try more starts or another scale"
         )
-    best = min(good, key=lambda r: r["objective"])
-    _, _, t_best = fine.split(best["v"])
+    best = min(good, key=lambda r: r.objective)
+    fine = _Transcription(problem)
     # Meet the final attitude on the 0.1 s grid the solution stores, not only on the
     # optimizer's: with few steps the two RK4 propagations differ by more than 1e-6.
-    table = _Transcription(replace(problem, steps=_table_steps(problem, t_best)))
-    best["v"] = table.polish(best["v"])
-    best["min_measure"] = float(np.min(fine.measure(best["v"])) + best["v"][fine.nx])
+    table = _Transcription(replace(problem, steps=_table_steps(problem, best.final_time)))
+    v = table.polish(best.variables)
+    min_measure = float(np.min(fine.measure(v)) + v[fine.nx])
     diagnostics = {
         "method": "SLSQP",
         "objective": "min_time" if problem.min_measure is not None else "max_min_measure",
-        "grid_min_singularity_measure": best["min_measure"],
+        "grid_min_singularity_measure": min_measure,
         "starts": starts,
+        "warm_starts": len(runs) - starts,
         "seed": seed,
         "scale": scale,
-        "coarse_steps": coarse.problem.steps,
+        "coarse_steps": runs[0].problem.steps,
         "feasible_starts": len(ok),
         "refined_starts": len(refined),
-        "starts_at_best": int(sum(abs(r["objective"] - best["objective"]) <= tol for r in ok)),
+        "starts_at_best": int(sum(abs(r.objective - best.objective) <= tol for r in ok)),
         "best_tolerance": tol,
-        "start_objectives": [r["objective"] if r["feasible"] else None for r in runs],
-        "iterations": best["iterations"],
-        "total_iterations": int(sum(r["iterations"] for r in runs + refined)),
-        "success": best["success"],
-        "message": best["message"],
+        "start_objectives": [r.objective if r.feasible else None for r in runs],
+        "iterations": best.iterations,
+        "total_iterations": int(sum(r.iterations for r in runs + refined)),
+        "success": best.success,
+        "message": best.message,
         "wall_time_s": time.perf_counter() - t0,
     }
-    sol = OpenLoopSolution(problem, fine.coefficients(best["v"]), t_best, diagnostics)
+    sol = OpenLoopSolution(problem, fine.coefficients(v), best.final_time, diagnostics)
     diagnostics["constraint_residuals"] = sol.boundary_residuals()
     return sol
 

@@ -12,7 +12,10 @@ evaluate` and ``cmg-gym evaluate`` take them as they take a trained agent.
   and acceleration, steered by that law of :mod:`baselines.steering`;
 * ``"reference"``, ``"reference_no_null"``: the paper's controller,
   ``baselines.reference.ReferencePolicy`` (open-loop reference tracked by Eq. (18),
-  with or without the null motion of Eq. (19)).
+  with or without the null motion of Eq. (19));
+* ``"reference_replan"``: the same, re-planning Eq. (8) from the measured state when
+  the tracking error or ``m`` crosses a threshold
+  (``baselines.reference.ReplanningReferencePolicy``).
 
 The regulator needs no open-loop reference: in the target frame the body attitude
 is ``conj(e)`` for the observed error quaternion ``e = conj(q) (x) q_target`` and
@@ -33,7 +36,16 @@ from cmg_gym import physics
 from cmg_gym.config import SlewConfig, decode_observation
 from cmg_gym.params import CMGCluster
 
-POLICY_NAMES = ("pinv", "sr", "gsr", "gradient", "sda", "reference", "reference_no_null")
+POLICY_NAMES = (
+    "pinv",
+    "sr",
+    "gsr",
+    "gradient",
+    "sda",
+    "reference",
+    "reference_no_null",
+    "reference_replan",
+)
 """Names accepted by :func:`make_policy` (and ``cmg-gym evaluate --policy``)."""
 
 _IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
@@ -214,6 +226,8 @@ def make_policy(name: str, config: SlewConfig, **kwargs: Any) -> Policy:
     if name in STEERING_LAWS:
         return RegulatorPolicy(config, name, **kwargs)
     # Lazily: the reference controller runs the paper's open-loop optimization.
-    from baselines.reference import ReferencePolicy
+    from baselines.reference import ReferencePolicy, ReplanningReferencePolicy
 
+    if name == "reference_replan":
+        return ReplanningReferencePolicy.for_config(config, null_motion=True, **kwargs)
     return ReferencePolicy.for_config(config, null_motion=name == "reference", **kwargs)

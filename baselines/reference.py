@@ -13,17 +13,27 @@ works in the target frame: the body attitude there is ``conj(error quaternion)``
 and the reference ``conj(q_target) (x) q_ref(t)``, ``q_target`` being the planned
 maneuver's target. Before the maneuver time the reference follows the plan;
 after it, the reference rests at the final planned state.
+
+:class:`ReplanningReferencePolicy` is the same controller re-solving the plan
+(Eq. 8) from the measured state when the tracking error or the singularity
+measure crosses a threshold, or on a schedule.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from baselines.feedback import null_motion_rates, quaternion_product, tracking_torque
+from baselines.feedback import (
+    null_motion_rates,
+    quaternion_product,
+    tracking_torque,
+    wrap_angle,
+)
 from baselines.open_loop import (
     OpenLoopProblem,
     OpenLoopSolution,
@@ -215,12 +225,7 @@ class ReferencePolicy(BatchedPolicy):
         q0 = q0 / np.linalg.norm(q0)
         key = np.round(np.concatenate([q0, omega, sigma]), 7).tobytes()
         if key not in self._plans:
-            h0 = physics.cmg_momentum(sigma, self.cluster)
-            total = physics.total_momentum_inertial(q0, omega, h0, self.spacecraft.inertia)
-            # float32 observations of the gimbal angles alone leave |h| errors of ~1e-4
-            # N m s; below this the momentum is zero (it would turn the body < 1e-6 rad/s)
-            if np.linalg.norm(total) < _MOMENTUM_RESOLUTION * self.cluster.wheel_momentum:
-                total = np.zeros(3)
+            total = self._implied_momentum(q0, omega, sigma)
             problem = OpenLoopProblem(
                 initial_attitude=q0,
                 target_attitude=np.array([1.0, 0.0, 0.0, 0.0]),
@@ -240,6 +245,17 @@ class ReferencePolicy(BatchedPolicy):
         if table is None:
             self.plan_failures += 1
         return table
+
+    def _implied_momentum(self, q: np.ndarray, omega: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+        """Total momentum ``R^T (I omega + h)`` (Eq. 2) of one observed state, in the target
+        frame (an inertial frame: the target is fixed over an episode)."""
+        h0 = physics.cmg_momentum(sigma, self.cluster)
+        total = physics.total_momentum_inertial(q, omega, h0, self.spacecraft.inertia)
+        # float32 observations of the gimbal angles alone leave |h| errors of ~1e-4
+        # N m s; below this the momentum is zero (it would turn the body < 1e-6 rad/s)
+        if np.linalg.norm(total) < _MOMENTUM_RESOLUTION * self.cluster.wheel_momentum:
+            total = np.zeros(3)
+        return total
 
     def _episode_tables(self, d: dict[str, np.ndarray], starts: np.ndarray) -> None:
         """Plan every env that starts an episode (or has no plan yet)."""
@@ -280,11 +296,15 @@ class ReferencePolicy(BatchedPolicy):
         )
         return h, jac
 
-    def act(self, observation: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
-        t = observation[:, 16]
+    def _update_references(self, observation: np.ndarray, episode_start: np.ndarray) -> None:
+        """Before acting: plan every env that starts an episode (when planning each)."""
         if self._fixed is None:
             d = decode_observation(observation)
-            self._episode_tables(d, episode_start | (t <= 0.0))
+            self._episode_tables(d, episode_start | (observation[:, 16] <= 0.0))
+
+    def act(self, observation: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
+        t = observation[:, 16]
+        self._update_references(observation, episode_start)
         q = physics.quaternion_conjugate(observation[:, 0:4])
         omega = observation[:, 4:7]
         sigma = np.arctan2(observation[:, 7:11], observation[:, 11:15])
@@ -314,6 +334,228 @@ class ReferencePolicy(BatchedPolicy):
             # Eq. (9)
             rates = pseudoinverse_rates(c, tau)
         return limit_gimbal_rates(rates, self.max_gimbal_rate)
+
+
+class ReplanningReferencePolicy(ReferencePolicy):
+    """The reference controller re-planning Eq. (8) from the measured state.
+
+    :class:`ReferencePolicy` tracks one plan per episode and fails when reality
+    departs from it, e.g. from an initial attitude far from the plan's start. This
+    policy re-solves the open-loop problem for an env from its observation when the
+    env's tracking error (angle between the observed attitude and the reference)
+    exceeds ``error_threshold_deg``, or its observed singularity measure drops below
+    ``measure_threshold``, or (with ``period``) every ``period`` s; never twice within
+    ``min_interval`` s. While no trigger fires its actions are exactly
+    :class:`ReferencePolicy`'s (same plan, same law, same arithmetic).
+
+    A re-plan is the :class:`~baselines.open_loop.OpenLoopProblem` from the observed
+    attitude (target frame) and gimbal angles to the target, ending with the gimbals
+    at the current plan's final angles (where it comes to rest; wrapped to the
+    nearest turn), over the current plan's remaining time but at least
+    ``min_duration`` s. It is solved with ``optimize(..., initial=...)``: a warm
+    start at the current plan's coefficients plus ``replan_starts`` random starts,
+    on ``replan_steps`` RK4 steps. Plans are cached by their problem.
+
+    Approximations. Eqs. (6)-(7) plan rest-to-rest gimbal motions, so a re-plan
+    starts with zero gimbal rates and the commanded torque jumps when it is adopted
+    (the env has no gimbal-acceleration limit). The total momentum of every re-plan
+    is the one implied by the episode's first observation (Eq. 2: conserved without
+    external torque, and exact for an episode starting at rest whatever the inertia),
+    so the body rate a re-plan starts from is Eq. (5)'s for the model inertia. When
+    that differs from the observed rate by more than ``max_rate_mismatch`` (rad/s)
+    the model does not explain the state (e.g. the true inertia differs) and the
+    re-plan waits: a plan from such a state asks for the model's rate, the law pumps
+    momentum to reach it, the next re-plan asks for more (measured: with the true
+    inertia 1.5 times the model's, the paper's slew then re-plans every 10 s and ends
+    6.7 deg off; with the guard it re-plans at 147 s and 166 s and ends 0.05 deg off,
+    the plain reference 0.73 deg). Near rest the mismatch vanishes and re-plans
+    resume, which is where they correct a model error; the tracking law (Eq. 18)
+    absorbs the rest. A re-plan that fails (no feasible start) keeps the current
+    plan and counts in ``replan_failures``.
+
+    Gains: the paper's (``k = 0.02``, ``k1 = 0.1``: attitude-error natural frequency
+    ``sqrt(k / 2) = 0.1`` rad/s, damping 0.5) are the default. When the model is
+    uncertain a GNC engineer would stiffen them: ``k = 0.08``, ``k1 = 0.4`` (0.2
+    rad/s, critically damped) corrects an inertia error faster; measured on the
+    paper's slew with the true inertia 1.5 (2) times the model's, this policy's final
+    error drops from 0.05 deg (3.4 deg) to 3e-4 deg (4e-3 deg). Stiffer gains ask
+    for more CMG momentum: without re-planning, from a 30 deg yaw offset the closed
+    loop's min m falls from 0.54 (the paper's gains) to 0.24.
+
+    Arguments beyond :class:`ReferencePolicy`'s (whose ``replan_starts``,
+    ``replan_steps`` and ``seed`` the re-plans use too):
+
+    ======================= ======= ==========================================================
+    ``error_threshold_deg`` 0.5     re-plan when the tracking error exceeds this (deg); half
+                                    the env's default success tolerance
+    ``measure_threshold``   0.2     re-plan when the observed ``m`` drops below this (None: no)
+    ``period``              None    also re-plan every ``period`` s (None: no schedule)
+    ``min_interval``        10.0    s between two re-plans of one env
+    ``min_duration``        20.0    s, the shortest re-planned maneuver
+    ``max_rate_mismatch``   1e-3    rad/s; re-plan only while the model explains the observed
+                                    body rate to this (None: always)
+    ======================= ======= ==========================================================
+
+    ``replans`` counts adopted re-plans, ``replan_wall_time_s`` the time spent solving,
+    and ``events`` holds one ``(env, time_s, reason, adopted)`` per attempt, reason
+    "error", "measure" or "period". Build it with :meth:`ReferencePolicy.for_config`
+    (``ReplanningReferencePolicy.for_config(config, **arguments)``).
+    """
+
+    def __init__(
+        self,
+        spacecraft: Spacecraft,
+        cluster: CMGCluster,
+        dt: float,
+        horizon: float,
+        solution: OpenLoopSolution | None = None,
+        null_motion: bool = True,
+        error_threshold_deg: float = 0.5,
+        measure_threshold: float | None = 0.2,
+        period: float | None = None,
+        min_interval: float = 10.0,
+        min_duration: float = 20.0,
+        max_rate_mismatch: float | None = 1e-3,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(spacecraft, cluster, dt, horizon, solution, null_motion, **kwargs)
+        if not error_threshold_deg > 0:
+            raise ValueError(f"error_threshold_deg: must be > 0, got {error_threshold_deg}")
+        if measure_threshold is not None and not 0 < measure_threshold < 1:
+            raise ValueError(
+                f"measure_threshold: must lie in (0, 1) or None, got {measure_threshold}"
+            )
+        if period is not None and not period > 0:
+            raise ValueError(f"period: must be > 0 s or None, got {period}")
+        if not min_interval >= 0:
+            raise ValueError(f"min_interval: must be >= 0 s, got {min_interval}")
+        if not min_duration > 0:
+            raise ValueError(f"min_duration: must be > 0 s, got {min_duration}")
+        if max_rate_mismatch is not None and not max_rate_mismatch > 0:
+            raise ValueError(
+                f"max_rate_mismatch: must be > 0 rad/s or None, got {max_rate_mismatch}"
+            )
+        self.error_threshold_deg = float(error_threshold_deg)
+        self.measure_threshold = measure_threshold
+        self.period = period
+        self.min_interval = float(min_interval)
+        self.min_duration = float(min_duration)
+        self.max_rate_mismatch = max_rate_mismatch
+        self._replans: dict[bytes, _Table | None] = {}
+        self._last_replan = np.zeros(0)
+        self._episode_momentum = np.zeros((0, 3))
+        self.replans = 0
+        self.replan_failures = 0
+        self.replan_wall_time_s = 0.0
+        self.events: list[tuple[int, float, str, bool]] = []
+
+    def _update_references(self, observation: np.ndarray, episode_start: np.ndarray) -> None:
+        """Start each new episode on its plan, then re-plan the envs whose trigger fires."""
+        d = decode_observation(observation)
+        t = d["time"]
+        n = t.shape[0]
+        starts = episode_start | (t <= 0.0)
+        if len(self._env_tables) != n:
+            self._env_tables = [None] * n
+            self._env_start_time = np.zeros(n)
+            self._last_replan = np.full(n, -np.inf)
+            self._episode_momentum = np.zeros((n, 3))
+        new = starts | np.array([table is None for table in self._env_tables])
+        if self._fixed is None:
+            self._episode_tables(d, starts)
+        for i in np.flatnonzero(new):
+            if self._fixed is not None:
+                self._env_tables[i], self._env_start_time[i] = self._fixed, 0.0
+            self._last_replan[i] = -np.inf
+            q0 = physics.quaternion_conjugate(d["error_quaternion"][i])
+            self._episode_momentum[i] = self._implied_momentum(
+                q0 / np.linalg.norm(q0), d["omega"][i], d["gimbal_angles"][i]
+            )
+        q = physics.quaternion_conjugate(observation[:, 0:4])
+        error = np.degrees(physics.attitude_error_angle(q, self._reference(t)[:, 0:4]))
+        since = t - self._last_replan
+        reason = np.where(error > self.error_threshold_deg, "error", "")
+        if self.measure_threshold is not None:
+            low = (reason == "") & (d["singularity_measure"] < self.measure_threshold)
+            reason = np.where(low, "measure", reason)
+        if self.period is not None:
+            reason = np.where((reason == "") & (since >= self.period), "period", reason)
+        due = (reason != "") & (since >= self.min_interval)
+        if self.max_rate_mismatch is not None and due.any():
+            # Eq. (5) with the model inertia against the observed rate
+            model = physics.body_rate_from_momentum(
+                q,
+                self._episode_momentum,
+                self._cluster(d["gimbal_angles"])[0],
+                self.spacecraft.inertia_inv,
+            )
+            due &= np.linalg.norm(model - d["omega"], axis=-1) <= self.max_rate_mismatch
+        for i in np.flatnonzero(due):
+            self._replan_env(int(i), d, str(reason[i]))
+
+    def _replan_env(self, i: int, d: dict[str, np.ndarray], reason: str) -> None:
+        """Re-plan env ``i`` from its observation; adopt the plan if one is found."""
+        t = float(d["time"][i])
+        self._last_replan[i] = t
+        current = self._env_tables[i]
+        sigma = d["gimbal_angles"][i]
+        q0 = physics.quaternion_conjugate(d["error_quaternion"][i])
+        q0 = q0 / np.linalg.norm(q0)
+        if isinstance(current, _Table):
+            plan = current.solution
+            end = self._env_start_time[i] + plan.final_time
+            sigma_end = plan.gimbal_angles(plan.final_time)
+            warm = plan.coefficients if plan.problem.degree == 4 else None
+        else:
+            end, sigma_end, warm = t, current.row[7:11], None
+        problem = OpenLoopProblem(
+            initial_attitude=q0,
+            target_attitude=np.array([1.0, 0.0, 0.0, 0.0]),
+            duration=max(end - t, self.min_duration),
+            initial_gimbal_angles=sigma,
+            total_momentum=self._episode_momentum[i],
+            final_gimbal_angles=sigma + wrap_angle(sigma_end - sigma),
+            spacecraft=self.spacecraft,
+            cluster=self.cluster,
+            steps=self.replan_steps,
+        )
+        key = np.round(
+            np.concatenate(
+                [q0, sigma, problem.total_momentum, problem.final_gimbal_angles, [problem.duration]]
+            ),
+            7,
+        ).tobytes()
+        if key not in self._replans:
+            t0 = time.perf_counter()
+            try:
+                sol = optimize(
+                    problem, starts=self.replan_starts, refine=1, seed=self.seed, initial=warm
+                )
+                self._replans[key] = _Table(sol, self.dt, self.steps)
+            except RuntimeError:
+                self._replans[key] = None
+            self.replan_wall_time_s += time.perf_counter() - t0
+        table = self._replans[key]
+        self.events.append((i, t, reason, table is not None))
+        if table is None:
+            self.replan_failures += 1
+            return
+        self.replans += 1
+        self._env_tables[i], self._env_start_time[i] = table, t
+
+    def _reference(self, t: np.ndarray) -> np.ndarray:
+        """Each env's rows from its own plan, one lookup per distinct (plan, start time)."""
+        n = len(self._env_tables)
+        tau = t.reshape(-1, n) - self._env_start_time
+        out = np.empty((tau.shape[0], n, 14))
+        groups: dict[tuple[int, float], list[int]] = {}
+        for i, table in enumerate(self._env_tables):
+            groups.setdefault((id(table), float(self._env_start_time[i])), []).append(i)
+        for members in groups.values():
+            cols = np.array(members)
+            rows = self._env_tables[members[0]].lookup(tau[:, cols].reshape(-1))
+            out[:, cols] = rows.reshape(tau.shape[0], cols.size, 14)
+        return out.reshape(t.shape[0], -1)
 
 
 class _RestAt:

@@ -26,9 +26,11 @@ from baselines.open_loop import (
     PAPER_SEED,
     PAPER_STARTS,
     OpenLoopSolution,
+    multistart,
     optimize,
     paper_problem,
     paper_solution,
+    refine_candidate,
 )
 from baselines.reference import ReferencePolicy
 from cmg_gym import physics
@@ -244,32 +246,22 @@ def plan_dependence(
 ) -> list[dict[str, Any]]:
     """The sweep limits of distinct local optima of Eq. (8) for the paper's slew.
 
-    Phase-1 optimizer runs from ``starts`` random starts; each distinct optimum with
-    ``min m >= 0.45`` (to 0.01) is refined and swept over +-60 deg in 2 deg steps with
+    Phase-1 optimizer runs (:func:`~baselines.open_loop.multistart`, the settings of
+    :func:`~baselines.open_loop.optimize`) from ``starts`` random starts; each distinct
+    optimum with ``min m >= 0.45`` (to 0.01) is refined and swept over +-60 deg in 2 deg steps with
     null-motion steering. Also reports the largest ``|h_z|`` (body z, where the 15 deg
     pyramid holds only ``4 h sin(delta) = 1.04 h``) each plan uses in its first 30 s,
     while the closed loop removes the initial yaw error.
     """
-    from baselines.open_loop import _run_start, _Transcription
-
-    coarse = _Transcription(paper_problem(steps=50))
-    fine = _Transcription(paper_problem())
-    rng = np.random.default_rng(seed)
-    guesses = rng.normal(scale=0.3, size=(starts, coarse.nx))
+    problem = paper_problem()
     plans: dict[float, OpenLoopSolution] = {}
-    iterator: Any = range(starts)
-    if progress:
-        from tqdm import tqdm
-
-        iterator = tqdm(iterator, desc="local optima", unit="start", leave=False)
-    for i in iterator:
-        run = _run_start(coarse, coarse.initial(guesses[i]), 1e-6, 100)
-        key = round(-run["objective"], 2)
-        if not run["feasible"] or key < 0.45 or key in plans:
+    for run in multistart(problem, starts, seed, progress=progress):
+        key = round(-run.objective, 2)
+        if not run.feasible or key < 0.45 or key in plans:
             continue
-        best = _run_start(fine, run["v"], 1e-10, 300)
-        if best["feasible"]:
-            plans[key] = OpenLoopSolution(fine.problem, fine.coefficients(best["v"]), 150.0)
+        best = refine_candidate(problem, run)
+        if best.feasible:
+            plans[key] = best.solution()
     rows = []
     early = np.linspace(0.0, 30.0, 61)
     unique = {round(sol.min_singularity_measure(), 3): sol for sol in plans.values()}

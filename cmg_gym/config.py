@@ -345,6 +345,7 @@ class SlewConfigV1(SlewConfig):
     near_target_deg: float = 5.0
     gimbal_return_weight: float = 0.5
     gimbal_return_scale_deg: float = 0.5
+    gimbal_return_after_s: float = 150.0
     smoothness_weight: float = 0.05
 
     def __post_init__(self) -> None:
@@ -354,6 +355,7 @@ class SlewConfigV1(SlewConfig):
             ("near_target_deg", False),
             ("gimbal_return_weight", True),
             ("gimbal_return_scale_deg", False),
+            ("gimbal_return_after_s", True),
             ("smoothness_weight", True),
         ):
             object.__setattr__(self, name, _positive(name, getattr(self, name), allow_zero=zero))

@@ -214,7 +214,11 @@ def v1_outcome(
         "singularity": -config.singularity_weight
         * config.singularity_threshold
         / (np.maximum(m, 0.0) + config.singularity_threshold),
-        "gimbal_return": -config.gimbal_return_weight * f.near * f.offset_log,
+        # time-gated, not error-gated: a gate on the error made arriving cost more than
+        # staying away (PPO stopped 15 deg short with the gimbals 244 deg from home)
+        "gimbal_return": -config.gimbal_return_weight
+        * (np.asarray(steps) * config.dt >= config.gimbal_return_after_s)
+        * f.offset_log,
         "effort": -config.effort_weight * np.mean(action * action, axis=1),
         "smoothness": -config.smoothness_weight * 0.25 * np.mean(da * da, axis=1),
     }

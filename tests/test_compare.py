@@ -5,17 +5,21 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 from stable_baselines3 import PPO
 
 from baselines.policies import POLICY_NAMES
+from training.agent_format import model_exporter
+from training.agents import EnvMismatchWarning
 from training.compare import SCENARIOS, compare
 from training.vec_env import SB3VecEnv
 
 
-def _untrained_agent(path):
+def _untrained_agent(path, **env_kwargs):
+    """An untrained PPO agent in the safe format, trained (nominally) with ``env_kwargs``."""
     path.mkdir()
-    PPO("MlpPolicy", SB3VecEnv(1), seed=0, device="cpu").save(path / "model.zip")
-    (path / "run.json").write_text(json.dumps({"algo": "ppo", "residual": None}))
+    model = PPO("MlpPolicy", SB3VecEnv(1, **env_kwargs), seed=0, device="cpu")
+    model_exporter("ppo", "CMGSlew-v0", env_kwargs, None, None)(model, path)
     (path / "summary.json").write_text(
         json.dumps({"algo": "ppo", "residual": None, "timesteps": 0, "wall_time_s": 0.0})
     )
@@ -51,3 +55,19 @@ def test_compare_writes_every_row_and_figure(tmp_path):
         assert f"]({png.split('/')[-1]})" in text
     sweep = result["sweep"]["reference"]
     np.testing.assert_allclose(sweep["offset_deg"], np.arange(-40, 41, 5), atol=1e-9)
+
+
+def test_compare_lists_agents_trained_in_other_reward_settings(tmp_path):
+    """Reward weights may differ (listed in the report); what the agent observes may not."""
+    tolerated = _untrained_agent(tmp_path / "heavy", singularity_weight=1.0)
+    refused = _untrained_agent(tmp_path / "short", horizon=100.0)
+    out = tmp_path / "cmp"
+    with pytest.raises(ValueError, match="short.*horizon"):
+        compare(out=out, episodes=1, agents=[str(refused), str(tolerated)], progress=False)
+    with pytest.warns(EnvMismatchWarning, match="heavy.*singularity_weight"):
+        result = compare(
+            out=out, episodes=1, agents=[str(tolerated)], progress=False, command="t",
+            classical=("reference",),
+        )  # fmt: skip
+    assert result["env_mismatch"] == {"heavy": {"singularity_weight": [1.0, 0.5]}}
+    assert "`heavy`: singularity_weight 1.0 (here 0.5)" in (out / "REPORT.md").read_text()

@@ -256,6 +256,31 @@ def test_cli_tries_the_policy_loaders(monkeypatch, capsys) -> None:
         cli_evaluate.load_policy("runs/y", SlewConfig())
 
 
+def test_cli_passes_options_and_evaluates_in_the_trained_env(monkeypatch, tmp_path) -> None:
+    seen = {}
+
+    def loader(path, config, *, env_id="CMGSlew-v0", trust=False, allow_env_mismatch=False):
+        seen.update(config=config, env_id=env_id, trust=trust, allow=allow_env_mismatch)
+        return make_policy("sr", config)
+
+    loader.trained_env = lambda path: ("CMGSlew-v0", {"scenario": "random", "horizon": 10.0})
+    eps = [SimpleNamespace(name="x", load=lambda: loader)]
+    monkeypatch.setattr(cli_evaluate, "entry_points", lambda group: eps)
+    out = tmp_path / "e.json"
+    argv = ["evaluate", "--policy", "runs/x", "--episodes", "1", "--trust"]
+    assert main([*argv, "--json", str(out), "--no-progress"]) == 0
+    data = json.loads(out.read_text())
+    assert data["scenario"] == "random" and data["env_kwargs"] == {"horizon": 10.0}
+    assert data["env_id"] == seen["env_id"] == "CMGSlew-v0"
+    assert seen["trust"] is True and seen["allow"] is False
+    assert seen["config"].horizon == 10.0 and seen["config"].scenario == "random"
+    # the user's --scenario and --env-kwarg win over the trained ones
+    argv += ["--scenario", "paper", "--env-kwarg", "horizon=5", "--json", str(out)]
+    assert main([*argv, "--no-progress"]) == 0
+    data = json.loads(out.read_text())
+    assert data["scenario"] == "paper" and data["env_kwargs"] == {"horizon": 5}
+
+
 def test_env_kwarg_parsing() -> None:
     got = cli_evaluate.parse_env_kwargs(["horizon=50", "terminate_on_singularity=None", "dt=0.25"])
     assert got == {"horizon": 50, "terminate_on_singularity": None, "dt": 0.25}

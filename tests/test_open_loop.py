@@ -1,10 +1,11 @@
-"""Open-loop command generation (Eqs. 5-8): the shipped paper plan and the optimizer,
-checked by independent propagation."""
+"""Open-loop command generation (Eqs. 5-8): the shipped paper plan, the one attitude
+propagation and the optimizer, checked by independent propagation."""
 
 from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import gymnasium as gym
@@ -14,12 +15,17 @@ from scipy.integrate import solve_ivp
 
 import cmg_gym  # noqa: F401  (registers CMGSlew-v0)
 from baselines.open_loop import (
+    COARSE_STEPS,
     PAPER_SOLUTION_FILE,
     OpenLoopProblem,
     OpenLoopSolution,
+    _Transcription,
+    multistart,
     optimize,
     paper_problem,
     paper_solution,
+    propagate_attitude,
+    refine_candidate,
 )
 from cmg_gym import physics
 from cmg_gym.params import Maneuver
@@ -217,6 +223,8 @@ def test_shipped_file_is_regenerable_by_its_recorded_settings() -> None:
         ({"rate_limit": 0.0}, "rate_limit"),
         ({"final_time_bounds": (10.0, 5.0)}, "final_time_bounds"),
         ({"min_measure": 0.5}, "min_measure"),
+        ({"return_gimbals": False, "final_gimbal_angles": np.zeros(4)}, "final_gimbal_angles"),
+        ({"final_gimbal_angles": [0.0, np.inf, 0.0, 0.0]}, "final_gimbal_angles"),
     ],
 )
 def test_bad_problem_raises(kwargs: dict, match: str) -> None:
@@ -241,3 +249,144 @@ def test_bad_maneuver_raises(kwargs: dict, match: str) -> None:
 def test_bad_optimizer_settings_raise() -> None:
     with pytest.raises(ValueError, match="starts"):
         optimize(paper_problem(), starts=0)
+    with pytest.raises(ValueError, match="refine"):
+        optimize(paper_problem(), refine=0)
+    with pytest.raises(ValueError, match="initial"):
+        multistart(paper_problem(), starts=0, initial=np.zeros((3, 4)))
+
+
+def _yaw_problem(**kwargs: object) -> OpenLoopProblem:
+    """A 40 deg yaw slew from the paper's start in 60 s, on 40 steps."""
+    m = Maneuver.paper()
+    rot = np.array([math.cos(math.radians(20)), 0.0, 0.0, math.sin(math.radians(20))])
+    args = {
+        "initial_attitude": m.initial_attitude,
+        "target_attitude": physics.quaternion_multiply(rot, m.initial_attitude),
+        "duration": 60.0,
+        "steps": 40,
+    }
+    return OpenLoopProblem(**{**args, **kwargs})
+
+
+def test_propagation_is_fourth_order_and_both_of_its_paths_agree() -> None:
+    """propagate_attitude along the paper plan's gimbal history against scipy: the error
+    falls about 16x per halving of the step (classical RK4). With a negligible nonzero
+    H the step-by-step path (Eq. 5 depends on q) gives the linear path's result."""
+    sol = paper_solution()
+    p = sol.problem
+    exact = _propagate(sol, np.array([sol.final_time]))[-1]
+
+    def final(problem: OpenLoopProblem, steps: int, nodes: bool = False) -> np.ndarray:
+        sigma = sol.gimbal_angles(np.linspace(0.0, 1.0, 2 * steps + 1) * sol.final_time)
+        q = propagate_attitude(problem, sigma, sol.final_time, nodes=nodes)
+        return q[-1] if nodes else q
+
+    def distance(a: np.ndarray, b: np.ndarray) -> float:
+        # |a - b| in the nearer hemisphere; arccos of the dot product resolves only 1e-7 rad
+        return float(np.linalg.norm(a - np.sign(a @ b) * b))
+
+    errors = np.array([distance(final(p, n), exact) for n in (25, 50, 100)])
+    assert np.all((errors[:-1] / errors[1:] > 14.0) & (errors[:-1] / errors[1:] < 18.0))
+    np.testing.assert_allclose(final(p, 50, nodes=True), final(p, 50), atol=1e-14)
+    # H = 1e-6 N m s turns the body by ~1e-8 rad over the slew
+    tiny = replace(p, total_momentum=np.array([1e-6, 0.0, 0.0]))
+    assert not tiny.zero_momentum and p.zero_momentum
+    assert distance(final(tiny, 50), final(p, 50)) < 1e-7
+
+
+def test_nonzero_momentum_plan_meets_the_target_by_independent_integration() -> None:
+    """With H != 0 the body rate of Eq. (5) depends on the attitude; the plan still ends
+    on the target and its stored reference follows scipy's integration."""
+    problem = _yaw_problem(total_momentum=np.array([30.0, -20.0, 10.0]))
+    sol = optimize(problem, starts=3, seed=1, coarse_steps=20, refine=1)
+    t = np.linspace(0.0, sol.final_time, 13)
+    q_ivp = _propagate(sol, t)
+    np.testing.assert_allclose(np.abs(np.sum(sol.quaternion(t) * q_ivp, -1)), 1.0, atol=1e-11)
+    q_end = q_ivp[-1] / np.linalg.norm(q_ivp[-1])
+    assert physics.attitude_error_angle(q_end, problem.target_attitude) < 1e-6
+    assert all(v < 1e-6 for v in sol.boundary_residuals().values())
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {},
+        {"initial_gimbal_angles": [0.3, -0.2, 0.1, 0.0], "final_gimbal_angles": np.zeros(4)},
+        {"total_momentum": [30.0, -20.0, 10.0]},
+        {"rate_limit": 0.02, "final_time_bounds": (40.0, 90.0), "min_measure": 0.5},
+    ],
+)
+def test_constraint_jacobians_match_central_differences(kwargs: dict) -> None:
+    """The optimizer's Jacobians (attitude: batched forward differences of the one
+    propagation; singularity measure and rate limit: analytic) against central
+    differences of the constraint functions themselves."""
+    tr = _Transcription(_yaw_problem(steps=20, **kwargs))
+    v = tr.initial(np.random.default_rng(2).normal(scale=0.3, size=tr.nx))
+    pairs = [(tr.attitude_fun, tr.attitude_jac), (tr.measure, tr.measure_jac)]
+    if tr.problem.rate_limit is not None:
+        pairs.append((tr.rate, tr.rate_jac))
+    for fun, jac in pairs:
+        step = 1e-5 * np.maximum(1.0, np.abs(v))
+        fd = np.stack(
+            [(fun(v + e) - fun(v - e)) / (2 * e[j]) for j, e in enumerate(np.diag(step))], -1
+        )
+        np.testing.assert_allclose(jac(v), fd, rtol=1e-4, atol=1e-6)
+
+
+def test_optimize_is_multistart_then_refinement() -> None:
+    """optimize's phase 1 is multistart (same starts, same objectives) and its winner
+    is the refined best candidate; a candidate refines only on its own problem."""
+    problem = _yaw_problem()
+    candidates = multistart(problem, starts=3, seed=1, coarse_steps=20)
+    assert len(candidates) == 3 and all(c.problem.steps == 20 for c in candidates)
+    sol = optimize(problem, starts=3, seed=1, coarse_steps=20, refine=1)
+    assert sol.diagnostics["start_objectives"] == [
+        c.objective if c.feasible else None for c in candidates
+    ]
+    first = min((c for c in candidates if c.feasible), key=lambda c: c.objective)
+    best = refine_candidate(problem, first)
+    assert best.problem.steps == problem.steps and best.feasible
+    assert -best.objective == pytest.approx(
+        sol.diagnostics["grid_min_singularity_measure"], abs=1e-6
+    )
+    # the winner is then polished onto the stored attitude grid: a relative nudge
+    np.testing.assert_allclose(best.coefficients, sol.coefficients, rtol=1e-5)
+    assert best.solution().min_singularity_measure() == pytest.approx(
+        sol.min_singularity_measure(), abs=1e-5
+    )
+    with pytest.raises(ValueError, match="candidate"):
+        refine_candidate(replace(problem, duration=50.0), best)
+    assert COARSE_STEPS == 50 and sol.diagnostics["coarse_steps"] == 20
+
+
+def test_a_warm_start_at_the_optimum_needs_no_random_start() -> None:
+    """Started only from the shipped plan's coefficients, SLSQP stays at that optimum."""
+    shipped = paper_solution()
+    sol = optimize(paper_problem(), starts=0, initial=shipped.coefficients, refine=1)
+    d = sol.diagnostics
+    assert d["starts"] == 0 and d["warm_starts"] == 1 and d["feasible_starts"] == 1
+    assert sol.min_singularity_measure() == pytest.approx(
+        shipped.min_singularity_measure(), abs=1e-5
+    )
+    np.testing.assert_allclose(sol.coefficients, shipped.coefficients, atol=1e-3)
+
+
+def test_gimbals_can_end_at_other_angles_than_they_start(tmp_path: Path) -> None:
+    """A re-plan from a mid-maneuver state: gimbals from sigma_0 != 0 (so the body turns
+    at t = 0, Eq. 5 with H = 0) back to 0, where the body comes to rest on the target."""
+    sigma0 = np.array([0.3, -0.2, 0.1, 0.0])
+    problem = _yaw_problem(initial_gimbal_angles=sigma0, final_gimbal_angles=np.zeros(4))
+    sol = optimize(problem, starts=3, seed=1, coarse_steps=20, refine=1)
+    np.testing.assert_allclose(sol.gimbal_angles(0.0), sigma0, atol=1e-12)
+    np.testing.assert_allclose(sol.gimbal_angles(sol.final_time), 0.0, atol=1e-6)
+    assert np.linalg.norm(sol.body_rate(0.0)) > 1e-3
+    np.testing.assert_allclose(sol.body_rate(sol.final_time), 0.0, atol=1e-6)
+    q_end = _propagate(sol, np.array([sol.final_time]))[-1]
+    error = physics.attitude_error_angle(q_end / np.linalg.norm(q_end), problem.target_attitude)
+    assert error < 1e-6
+    assert all(v < 1e-6 for v in sol.boundary_residuals().values())
+    back = OpenLoopSolution.load(sol.save(tmp_path / "replan.json"))
+    np.testing.assert_array_equal(back.problem.final_gimbal_angles, np.zeros(4))
+    # the shipped file predates the field: it loads with the gimbals returning
+    assert "final_gimbal_angles" not in json.loads(PAPER_SOLUTION_FILE.read_text())["problem"]
+    assert paper_solution().problem.final_gimbal_angles is None

@@ -22,7 +22,8 @@ from baselines.reproduce import (
     yaw_sweep,
 )
 from cmg_gym import physics
-from cmg_gym.cli import main, write_json
+from cmg_gym.cli import main
+from cmg_gym.io import write_json
 from cmg_gym.params import CMGCluster
 
 CL = CMGCluster()

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import copy
+import functools
 import json
 import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -13,12 +16,26 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 import yaml
+from gymnasium import spaces
 from stable_baselines3 import PPO, SAC
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.save_util import load_from_pkl
 
+import training.train
+from cmg_gym.cli import main
 from cmg_gym.config import SlewConfig
-from training.agents import load_policy
-from training.train import ENV_ID, TrainSpec, latest_checkpoint, read_config, train
+from training.agent_format import ALGOS
+from training.agents import UnsafeAgentWarning, load_policy
+from training.train import (
+    ENV_ID,
+    TrainSpec,
+    latest_checkpoint,
+    read_config,
+    read_env_config,
+    train,
+)
 
 # 20 s episodes (40 steps) keep the end-of-run evaluations short.
 ENV_KWARGS = {"scenario": "paper_yaw_offset", "horizon": 20.0}
@@ -68,12 +85,73 @@ def test_ppo_run_directory_is_complete(ppo_run):
         assert np.isfinite(summary[key])
     # A return is a sum of 40 per-step rewards, each in [-1.6, 0] with these weights.
     assert -40 * 1.61 <= summary["final_eval_mean_return"] <= 0
-    for name in ("model.zip", "vecnormalize.pkl", "config.yml", "run.json"):
+    safe = ("agent.json", "policy.safetensors", "normalization.json")
+    for name in ("model.zip", "vecnormalize.pkl", "config.yml", "run.json", *safe):
         assert (ppo_run / name).is_file(), name
-    assert (ppo_run / "best" / "best_model.zip").is_file()
-    assert (ppo_run / "best" / "vecnormalize.pkl").is_file()
+    for name in ("best_model.zip", "vecnormalize.pkl", *safe):
+        assert (ppo_run / "best" / name).is_file(), name
     assert list((ppo_run / "tb").rglob("events.out.tfevents*"))
+    assert read_env_config(ppo_run / "config.yml") == (ENV_ID, read_config(ppo_run / "config.yml"))
     assert read_config(ppo_run / "config.yml")["env_kwargs"] == ENV_KWARGS
+    run = json.loads((ppo_run / "run.json").read_text())
+    assert run["env_id"] == summary["env_id"] == ENV_ID
+    agent = json.loads((ppo_run / "agent.json").read_text())
+    assert agent["env_id"] == ENV_ID and agent["env_kwargs"] == ENV_KWARGS
+    assert agent["num_timesteps"] == 1024 and agent["algo"] == "ppo"
+
+
+def test_summary_numbers_are_those_of_evaluate(ppo_run):
+    """summary.json's evaluation set is evaluate()'s (episode i seeded EVAL_SEED + i in the
+    training env) and its paper check is evaluate() on the paper's slew, seed 0."""
+    from baselines.evaluation import MIN_MEASURE_TARGET, evaluate
+    from training.train import EVAL_SEED
+
+    summary = json.loads((ppo_run / "summary.json").read_text())
+    horizon = {"horizon": ENV_KWARGS["horizon"]}
+    policy = load_policy(ppo_run, SlewConfig(**ENV_KWARGS))
+    ev = evaluate(policy, "paper_yaw_offset", 2, EVAL_SEED, env_kwargs=horizon, progress=False)
+    assert summary["final_eval_seed"] == EVAL_SEED and summary["final_eval_episodes"] == 2
+    assert summary["final_eval_success_rate"] == ev.aggregate["success_rate"]
+    assert summary["final_eval_mean_return"] == ev.aggregate["episode_return_mean"]
+    assert summary["final_eval_std_return"] == ev.aggregate["episode_return_std"]
+    paper_policy = load_policy(ppo_run, SlewConfig(scenario="paper", horizon=20.0))
+    paper = evaluate(paper_policy, "paper", 1, 0, env_kwargs=horizon, progress=False).episodes[0]
+    assert summary["paper_final_error_deg"] == paper["final_error_deg"]
+    assert summary["paper_min_singularity_measure"] == paper["min_singularity_measure"]
+    assert summary["paper_target_met"] == (
+        paper["success"] and paper["min_singularity_measure"] > MIN_MEASURE_TARGET
+    )
+
+
+def test_ship_copies_the_safe_agent_with_a_manifest(ppo_run, tmp_path):
+    from training.agent_format import verify_manifest
+    from training.ship import ship
+
+    root = tmp_path / "pretrained"
+    summary = ship(ppo_run, "mine", model="best", root=root)
+    dest = root / "mine"
+    assert sorted(p.name for p in dest.iterdir()) == [
+        "COMMAND", "agent.json", "config.yml", "normalization.json", "policy.safetensors",
+        "run.json", "summary.json",
+    ]  # fmt: skip
+    assert verify_manifest(dest) and summary["env_id"] == ENV_ID and summary["model"] == "best"
+    assert json.loads((dest / "summary.json").read_text()) == json.loads(json.dumps(summary))
+    assert load_policy(dest, SlewConfig(**ENV_KWARGS)).predict(np.zeros(18))[0].shape == (4,)
+
+
+def test_extra_callbacks_run(tmp_path):
+    class Count(BaseCallback):
+        calls = 0
+
+        def _on_step(self) -> bool:
+            Count.calls += 1
+            return True
+
+    train(
+        "ppo", config=_config(tmp_path, "ppo", n_timesteps=256), out=tmp_path / "run",
+        eval_episodes=1, progress=False, command="t", callbacks=[Count()],
+    )  # fmt: skip
+    assert Count.calls == 256 // 4
 
 
 @pytest.mark.parametrize("algo", ["sac", "td3"])
@@ -119,36 +197,38 @@ def test_evaluate_twice_gives_same_numbers(ppo_run):
 
 
 def test_bad_model_files_give_clear_errors(ppo_run, tmp_path):
+    """SB3's own files (loaded with trust only); tests/test_agent_security.py has the rest."""
     cfg = SlewConfig(**ENV_KWARGS)
+    trusted = functools.partial(load_policy, trust=True)
     with pytest.raises(FileNotFoundError, match="nothing.zip"):
-        load_policy(str(tmp_path / "nothing.zip"), cfg)
+        trusted(str(tmp_path / "nothing.zip"), cfg)
     not_zip = tmp_path / "garbage.zip"
     not_zip.write_bytes(b"this is not a model")
     with pytest.raises(ValueError, match="garbage.zip.*not a zip"):
-        load_policy(str(not_zip), cfg)
+        trusted(str(not_zip), cfg)
     truncated = tmp_path / "truncated.zip"
     data = (ppo_run / "model.zip").read_bytes()
     truncated.write_bytes(data[: len(data) // 2])
     with pytest.raises(ValueError, match="truncated.zip"):
-        load_policy(str(truncated), cfg)
+        trusted(str(truncated), cfg)
     # A zip that is not an SB3 model.
     other = tmp_path / "other.zip"
     with zipfile.ZipFile(other, "w") as zf:
         zf.writestr("hello.txt", "hi")
     with pytest.raises(ValueError, match="other.zip"):
-        load_policy(str(other), cfg)
+        trusted(str(other), cfg)
     # Wrong algo: a run.json that claims SAC beside a PPO model.
     wrong = tmp_path / "wrong_algo"
     wrong.mkdir()
     (wrong / "model.zip").write_bytes(data)
     (wrong / "run.json").write_text(json.dumps({"algo": "sac"}))
-    with pytest.raises(ValueError, match="SAC"):
-        load_policy(str(wrong), cfg)
+    with pytest.raises(ValueError, match="SAC"), pytest.warns(UnsafeAgentWarning):
+        trusted(str(wrong), cfg)
     # Wrong spaces: a model of another env.
     pend = tmp_path / "pendulum.zip"
     SAC("MlpPolicy", "Pendulum-v1", device="cpu", buffer_size=10).save(pend)
-    with pytest.raises(ValueError, match=r"pendulum.zip.*\(3,\)"):
-        load_policy(str(pend), cfg)
+    with pytest.raises(ValueError, match=r"pendulum.zip.*\(3,\)"), pytest.warns(UnsafeAgentWarning):
+        trusted(str(pend), cfg)
     # Wrong horizon: the time entries of the observation would mean other things.
     with pytest.raises(ValueError, match="horizon"):
         load_policy(str(ppo_run), SlewConfig(horizon=200.0))
@@ -161,26 +241,99 @@ def test_config_errors_name_the_problem(tmp_path):
         TrainSpec.from_hyperparams("ppo", {"env_kwargs": {"dt": -1.0}})
     with pytest.raises(ValueError, match="algo"):
         TrainSpec.from_hyperparams("a2c", {})
+    # policy_kwargs strings are read, never run: a sandbox escape is refused
+    escape = "dict(x=().__class__.__base__.__subclasses__())"
+    with pytest.raises(ValueError, match="policy_kwargs: cannot read.*not allowed"):
+        TrainSpec.from_hyperparams("ppo", {"policy_kwargs": escape})
+    spec = TrainSpec.from_hyperparams("ppo", {"policy_kwargs": "dict(activation_fn=nn.ReLU)"})
+    assert spec.algo_kwargs["policy_kwargs"] == {"activation_fn": torch.nn.ReLU}
     bad = tmp_path / "bad.yml"
     bad.write_text(yaml.safe_dump({"Pendulum-v1": {}}))
-    with pytest.raises(ValueError, match="CMGSlew-v0"):
+    with pytest.raises(ValueError, match="'Pendulum-v1' is not a cmg-gym env id.*CMGSlew-v0"):
         read_config(bad)
+    bad.write_text(yaml.safe_dump({ENV_ID: {}, "CMGSlew-v1": {}}))
+    with pytest.raises(ValueError, match="one top-level key"):
+        read_config(bad)
+    bad.write_text(yaml.safe_dump([1, 2]))
+    with pytest.raises(ValueError, match="one top-level key"):
+        read_config(bad)
+    good = tmp_path / "good.yml"
+    good.write_text(yaml.safe_dump({ENV_ID: {"n_envs": 2}}))
+    assert read_env_config(good) == (ENV_ID, {"n_envs": 2})
+    spec = TrainSpec.from_hyperparams("td3", {"noise_type": "normal", "noise_std": 0.2})
+    noise = spec.algo_arguments(spaces.Box(-1, 1, (3,)))["action_noise"]
+    np.testing.assert_array_equal(noise._sigma, [0.2, 0.2, 0.2])  # sized by the env
 
 
-def test_resume_after_sigkill_continues_step_count(tmp_path):
-    """Kill a run (SIGKILL) after its second checkpoint; --resume continues from the newest
-    checkpoint, keeps every checkpoint written before the kill and reaches the target."""
-    cfg = _config(tmp_path, "ppo")
+def _state_dicts(model) -> dict:
+    """Everything SB3 saves of a model's torch state: the policy's weights, every optimizer
+    (and SAC's entropy coefficient), by SB3's own list of them."""
+    from stable_baselines3.common.save_util import recursive_getattr
+
+    names, variables = model._get_torch_save_params()
+    out = {n: copy.deepcopy(recursive_getattr(model, n).state_dict()) for n in names}
+    out.update({v: recursive_getattr(model, v).detach().clone() for v in variables or []})
+    return out
+
+
+BUFFER_FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+class RestoredState(BaseCallback):
+    """What training goes on from, as it starts: weights, optimizers, statistics, buffer."""
+
+    def _on_training_start(self) -> None:
+        self.start_timesteps = self.model.num_timesteps
+        self.torch_state = _state_dicts(self.model)
+        vn = self.model.get_vec_normalize_env()
+        self.statistics = {
+            name: (rms.mean.copy(), rms.var.copy(), rms.count)
+            for name, rms in (("obs_rms", vn.obs_rms), ("ret_rms", vn.ret_rms))
+        }
+        rb = getattr(self.model, "replay_buffer", None)
+        self.buffer = None
+        if rb is not None:
+            self.buffer = {f: getattr(rb, f).copy() for f in BUFFER_FIELDS if hasattr(rb, f)}
+            self.buffer.update(pos=rb.pos, full=rb.full)
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def _assert_identical(got, expected, where="") -> None:
+    if isinstance(expected, dict):
+        assert set(got) == set(expected), where
+        for k in expected:
+            _assert_identical(got[k], expected[k], f"{where}.{k}")
+    elif isinstance(expected, (list, tuple)):
+        assert len(got) == len(expected), where
+        for i, (a, b) in enumerate(zip(got, expected, strict=True)):
+            _assert_identical(a, b, f"{where}[{i}]")
+    elif isinstance(expected, torch.Tensor):
+        assert torch.equal(got, expected), where
+    elif isinstance(expected, np.ndarray):
+        np.testing.assert_array_equal(got, expected, err_msg=where)
+    else:
+        assert got == expected, where
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_resume_after_sigkill_restores_the_checkpoint(tmp_path, monkeypatch, capsys, algo):
+    """Kill a run (SIGKILL) after its second checkpoint; ``cmg-gym train --resume`` goes on
+    from the newest checkpoint with exactly its policy weights, optimizer states,
+    normalization statistics and (SAC) replay buffer, keeps every checkpoint written
+    before the kill (but older replay buffers) and reaches the target."""
+    cfg = _config(tmp_path, algo)
     out = tmp_path / "run"
     # The console script (not python -m from the checkout, where a stale egg-info could shadow
     # the installed entry points).
     exe = str(Path(sys.executable).with_name("cmg-gym"))
-    cmd = [exe, "train", "--algo", "ppo", "--config", str(cfg)]
+    cmd = [exe, "train", "--algo", algo, "--config", str(cfg)]
     cmd += ["--out", str(out), "--checkpoint-every", "256", "--eval-every", "100000"]
     cmd += ["--timesteps", "10000000", "--no-progress", "--eval-episodes", "2"]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 90
     try:
         while (
             time.monotonic() < deadline and len(list(out.glob("checkpoints/model_*_steps.zip"))) < 2
@@ -191,23 +344,46 @@ def test_resume_after_sigkill_continues_step_count(tmp_path):
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     before = {p.name: p.read_bytes() for p in (out / "checkpoints").iterdir()}
-    steps, _ = latest_checkpoint(out)
+    steps, ckpt_zip = latest_checkpoint(out)
     assert steps >= 512
-    target = steps + 512
-    result = subprocess.run(
-        [exe, "train", "--algo", "ppo", "--out", str(out), "--resume"]
-        + ["--timesteps", str(target), "--no-progress"],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=120,
+    target = steps + 256
+
+    # The checkpoint resumed from, read here with SB3 itself (these are our own files).
+    expected = ALGOS[algo].load(ckpt_zip, device="cpu")
+    with (out / "checkpoints" / f"model_vecnormalize_{steps}_steps.pkl").open("rb") as fh:
+        expected_vn = pickle.load(fh)
+    rb_path = out / "checkpoints" / f"model_replay_buffer_{steps}_steps.pkl"
+    rb = load_from_pkl(str(rb_path)) if algo == "sac" else None
+
+    probe = RestoredState()
+    monkeypatch.setattr(
+        training.train, "train", functools.partial(training.train.train, callbacks=[probe])
     )
-    assert result.returncode == 0, result.stderr
-    assert f"resuming {out}" in result.stdout
+    argv = ["train", "--algo", algo, "--out", str(out), "--resume"]
+    argv += ["--timesteps", str(target), "--no-progress"]
+    monkeypatch.setattr(sys, "argv", ["cmg-gym", *argv])  # the command line run.json records
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert f"resuming {out} from {ckpt_zip.name}" in printed
+    assert f"resume: loading {ckpt_zip.name}" in printed and "trusted as your own" in printed
+
+    assert probe.start_timesteps == steps
+    _assert_identical(probe.torch_state, _state_dicts(expected), "torch state")
+    for name in ("obs_rms", "ret_rms"):
+        rms = getattr(expected_vn, name)
+        _assert_identical(probe.statistics[name], (rms.mean, rms.var, rms.count), name)
+    if rb is not None:
+        want = {f: getattr(rb, f) for f in BUFFER_FIELDS if hasattr(rb, f)}
+        _assert_identical(probe.buffer, {**want, "pos": rb.pos, "full": rb.full}, "buffer")
+        assert rb.pos > 0 or rb.full
+    else:
+        assert probe.buffer is None
+
     summary = json.loads((out / "summary.json").read_text())
     assert summary["timesteps"] == target
     assert len(summary["commands"]) == 2 and "--resume" in summary["commands"][1]
     for name, content in before.items():  # nothing saved before the kill is lost or changed
-        if not name.startswith("."):
+        if not name.startswith((".", "model_replay_buffer_")):
             assert (out / "checkpoints" / name).read_bytes() == content
-    assert PPO.load(out / "model.zip", device="cpu").num_timesteps == target
+    assert ALGOS[algo].load(out / "model.zip", device="cpu").num_timesteps == target
+    assert len(list(out.glob("checkpoints/model_replay_buffer_*"))) == (algo == "sac")

@@ -112,13 +112,14 @@ def _y(sigma: np.ndarray, q: np.ndarray, omega: np.ndarray | None = None) -> np.
     return K.measure(x, qt, np.zeros(n), model=SlewConfigV1().kernel_model)[0]
 
 
-def _terms(y: np.ndarray, sigma0: np.ndarray, action=None, previous=None) -> dict:
+def _terms(y: np.ndarray, sigma0: np.ndarray, action=None, previous=None, steps=400) -> dict:
     cfg = SlewConfigV1()
     n = y.shape[0]
     action = np.zeros((n, 4)) if action is None else action
     previous = np.zeros((n, 4)) if previous is None else previous
     f = transition.v1_features(cfg, y, sigma0)
-    return transition.v1_outcome(cfg, y, f, 1, action, previous).reward_terms
+    steps = np.full(n, steps)
+    return transition.v1_outcome(cfg, y, f, steps, action, previous).reward_terms
 
 
 def _yaw(deg: np.ndarray) -> np.ndarray:
@@ -151,13 +152,15 @@ def test_v1_reward_terms_have_their_documented_sign_and_scale() -> None:
     assert np.all(np.diff(t["singularity"][order]) >= 0) and m.min() < 1e-6
     ms = cfg.singularity_threshold
     np.testing.assert_allclose(t["singularity"], -cfg.singularity_weight * ms / (m + ms))
-    # More gimbal drift from the start, on target: a lower gimbal-return term; off target
-    # (near -> 0) it does not count.
+    # More gimbal drift from the start, after gimbal_return_after_s: a lower gimbal-return
+    # term, on target or not; before that time it does not count.
     drift = np.array([[0.0] * 4, [0.01, 0, 0, 0], [0.2, 0, 0, 0], [1.0, -1.0, 0.5, 0]])
     t = _terms(_y(drift, q), zero)
     assert t["gimbal_return"][0] == 0.0 and np.all(np.diff(t["gimbal_return"]) < 0)
     far = _terms(_y(drift, _yaw(np.full(4, 90.0))), zero)
-    assert np.all(np.abs(far["gimbal_return"]) < 1e-6 * cfg.gimbal_return_weight)
+    np.testing.assert_allclose(far["gimbal_return"], t["gimbal_return"])
+    early = _terms(_y(drift, q), zero, steps=int(cfg.gimbal_return_after_s / cfg.dt) - 1)
+    np.testing.assert_array_equal(early["gimbal_return"], 0.0)
     # A faster body, on target: a lower rest term.
     omega = np.array([[0.0, 0, 0], [1e-5, 0, 0], [1e-3, 0, 0], [0.1, 0, 0]])
     t = _terms(_y(zero, q, omega), zero)

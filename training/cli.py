@@ -7,7 +7,7 @@ import shlex
 import sys
 from typing import Any
 
-from cmg_gym.cli import write_json
+from cmg_gym.io import write_json
 
 ALGO_NAMES = ("ppo", "sac", "td3")
 
@@ -16,15 +16,20 @@ def register_train(subparsers: Any) -> None:
     """Add ``cmg-gym train``."""
     p = subparsers.add_parser(
         "train",
-        help="train an SB3 agent (PPO, SAC, TD3) on CMGSlew-v0",
+        help="train an SB3 agent (PPO, SAC, TD3) on a cmg-gym env (default CMGSlew-v0)",
         description=(
-            "Train a Stable-Baselines3 agent on CMGSlew-v0 from an RL Zoo style config "
-            "(default training/configs/<algo>.yml). Writes a run directory with the config, "
-            "model.zip, vecnormalize.pkl, checkpoints, TensorBoard logs and summary.json."
+            "Train a Stable-Baselines3 agent from an RL Zoo style config (default "
+            "training/configs/<algo>.yml; its one top-level key is the env id). Writes a run "
+            "directory with the config, the agent in the safe format (agent.json, "
+            "policy.safetensors, normalization.json) and in SB3's (model.zip, "
+            "vecnormalize.pkl), checkpoints, TensorBoard logs and summary.json. --resume "
+            "loads the run's checkpoints, SB3 pickles it trusts as your own files."
         ),
     )
     p.add_argument("--algo", choices=ALGO_NAMES, required=True)
-    p.add_argument("--config", default=None, help="RL Zoo YAML file (key CMGSlew-v0)")
+    p.add_argument(
+        "--config", default=None, help="RL Zoo YAML file (one top-level key: the env id)"
+    )
     p.add_argument("--timesteps", type=int, default=None, help="override n_timesteps")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--n-envs", type=int, default=None, help="override n_envs")
@@ -102,7 +107,17 @@ def register_compare(subparsers: Any) -> None:
         action="append",
         default=None,
         metavar="PATH",
-        help="run directory of an agent to include (default: training/pretrained/*)",
+        help="agent or run directory to include (default: training/pretrained/*)",
+    )
+    p.add_argument(
+        "--trust",
+        action="store_true",
+        help="also load SB3 zips and pickles for --agent (they can run code: your own only)",
+    )
+    p.add_argument(
+        "--allow-env-mismatch",
+        action="store_true",
+        help="compare agents trained with another dt, horizon, rate bound or plant too",
     )
     p.add_argument(
         "--figures-dir", default=None, help="where the PNGs go (default --out); linked relatively"
@@ -124,6 +139,8 @@ def _run_compare(args: argparse.Namespace) -> int:
         agents=args.agent,
         progress=not args.no_progress,
         figures_dir=args.figures_dir,
+        trust=args.trust,
+        allow_env_mismatch=args.allow_env_mismatch,
     )
     print(result["table_text"])
     print(f"report: {result['report']}")

@@ -7,6 +7,15 @@ offsets up to ``max_yaw_offset_deg`` (40 deg) and ``episodes`` random rest-to-re
 plus a sweep of the paper's slew over a grid of initial yaw offsets. The report is
 ``REPORT.md`` with one table and two figures (``compare_paper_trajectories.png``,
 ``compare_yaw_sweep.png``).
+
+Every policy acts in the same env, the default ``CMGSlew-v0`` but for the scenario, so
+their rows compare. An agent trained with other env kwargs is evaluated there all the
+same when those kwargs only change rewards, success tolerances, termination or the
+scenarios' parameters (:data:`OBSERVED_KWARGS` aside); the report lists each such
+difference. One trained with other :data:`OBSERVED_KWARGS` is refused unless
+``allow_env_mismatch``. Agents load in the safe format only (``trust`` admits SB3's
+pickle-based files), and all of them before the first evaluation, so a bad agent
+fails at once.
 """
 
 from __future__ import annotations
@@ -17,35 +26,57 @@ import os
 import shlex
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from tqdm.auto import tqdm
 
-from baselines.evaluation import EvaluationResult, evaluate, yaw_offset_options
+from baselines.evaluation import (
+    ENV_KWARGS,
+    MIN_MEASURE_TARGET,
+    EvaluationResult,
+    evaluate,
+    yaw_offset_options,
+)
 from baselines.policies import POLICY_NAMES, make_policy
 from baselines.policy import Policy
 from cmg_gym.config import SlewConfig
+from cmg_gym.io import write_text
+from training.agents import EnvMismatchWarning, load_policy
 
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
 SCENARIOS = ("paper", "paper_yaw_offset", "random")
 SWEEP_OFFSETS_DEG = np.arange(-40.0, 40.1, 5.0)
-MIN_MEASURE_TARGET = 0.1
-"""The agents' target: the paper's slew within the success tolerances with ``m`` above this."""
+OBSERVED_KWARGS = frozenset({"dt", "substeps", "horizon", "omega_bound", "spacecraft", "cluster"})
+"""Env kwargs that set what an agent observes and the plant it steers: an agent trained
+with other values is refused (unless ``allow_env_mismatch``)."""
+TOLERATED_KWARGS = ENV_KWARGS - OBSERVED_KWARGS
+"""Env kwargs an agent may have been trained with other values of and still be compared
+in the default env: rewards, success tolerances, termination, scenario parameters."""
 
 
 def shipped_agents(root: Path = PRETRAINED_DIR) -> list[Path]:
-    """Run directories of the shipped agents (``training/pretrained/<name>/model.zip``)."""
+    """Agent directories of the shipped agents (``training/pretrained/<name>/agent.json``;
+    one with only SB3's ``model.zip`` is listed too, and refused when loaded untrusted)."""
     if not root.is_dir():
         return []
-    return sorted(p for p in root.iterdir() if (p / "model.zip").is_file())
+    return sorted(
+        p for p in root.iterdir() if (p / "agent.json").is_file() or (p / "model.zip").is_file()
+    )
 
 
-def _agent_policy(path: Path, config: SlewConfig) -> Policy:
-    from training.agents import load_policy
-
-    return load_policy(str(path), config)
+def _agent_policy(path: Path, config: SlewConfig, trust: bool, allow_env_mismatch: bool) -> Policy:
+    with warnings.catch_warnings():
+        # compare() warns once per agent instead (and writes it into the report).
+        warnings.simplefilter("ignore", EnvMismatchWarning)
+        return load_policy(
+            path,
+            config,
+            trust=trust,
+            allow_env_mismatch=True if allow_env_mismatch else TOLERATED_KWARGS,
+        )
 
 
 def _row(name: str, kind: str, scenario: str, result: EvaluationResult) -> dict[str, Any]:
@@ -128,7 +159,9 @@ def _plot_trajectories(paper: dict[str, EvaluationResult], agents: list[str], pa
             )
     axes[0].axhline(1.0, color="k", lw=0.8, ls=":", label="1 deg tolerance")
     axes[0].set_ylabel("attitude error (deg)")
-    axes[1].axhline(MIN_MEASURE_TARGET, color="k", lw=0.8, ls=":", label="m = 0.1")
+    axes[1].axhline(
+        MIN_MEASURE_TARGET, color="k", lw=0.8, ls=":", label=f"m = {MIN_MEASURE_TARGET:g}"
+    )
     axes[1].set_ylabel("singularity measure m")
     axes[1].set_ylim(bottom=0)
     axes[2].set_ylabel("gimbal angles (deg)\n(- 1, -- 2, : 3, -. 4)")
@@ -194,12 +227,16 @@ def compare(
     figures_dir: str | os.PathLike[str] | None = None,
     classical: tuple[str, ...] = POLICY_NAMES,
     command: str | None = None,
+    trust: bool = False,
+    allow_env_mismatch: bool = False,
 ) -> dict[str, Any]:
     """Evaluate every policy on every scenario and write ``REPORT.md`` and the figures.
 
-    ``agents``: run directories (default: :func:`shipped_agents`). Figures go to
-    ``figures_dir`` (default ``out``); the report links them by relative path.
-    Returns the table rows, the sweep, the report path and the table as text.
+    ``agents``: agent or run directories (default: :func:`shipped_agents`); ``trust``
+    admits SB3's own files for them, ``allow_env_mismatch`` agents trained with other
+    :data:`OBSERVED_KWARGS` (see the module docstring). Figures go to ``figures_dir``
+    (default ``out``); the report links them by relative path. Returns the table rows,
+    the sweep, the env differences of the agents, the report path and the table as text.
     """
     start = time.monotonic()
     out_dir = Path(out)
@@ -221,21 +258,30 @@ def compare(
     rows: list[dict[str, Any]] = []
     paper: dict[str, EvaluationResult] = {}
     sweep: dict[str, EvaluationResult] = {}
+    # Built for the scenario it acts in: the reference policy tracks the paper's plan
+    # on the paper scenarios and plans each episode itself on the others.
     built: dict[tuple[str, str], Policy] = {}
+    mismatch: dict[str, dict[str, tuple[Any, Any]]] = {}
+    for path in agent_paths:
+        for scenario in SCENARIOS:
+            scen_config = dataclasses.replace(config, scenario=scenario)
+            policy = _agent_policy(path, scen_config, trust, allow_env_mismatch)
+            built[(names[path], scenario)] = policy
+        if policy.env_mismatch:
+            mismatch[names[path]] = policy.env_mismatch
+            warnings.warn(
+                f"compare: {names[path]} was trained with other env kwargs than the default "
+                f"env it is compared in: {_mismatch_text(policy.env_mismatch)}",
+                EnvMismatchWarning,
+                stacklevel=2,
+            )
     bar = tqdm(jobs, desc="compare", unit="eval", disable=not progress)
     for (name, kind, source), scenario in bar:
         bar.set_postfix_str(f"{name} on {scenario}")
-        # Built for the scenario it acts in: the reference policy tracks the paper's plan
-        # on the paper scenarios and plans each episode itself on the others.
         env_scenario = "paper" if scenario == "sweep" else scenario
         key = (name, env_scenario)
         if key not in built:
-            scen_config = dataclasses.replace(config, scenario=env_scenario)
-            built[key] = (
-                make_policy(source, scen_config)
-                if kind == "classical"
-                else _agent_policy(source, scen_config)
-            )
+            built[key] = make_policy(source, dataclasses.replace(config, scenario=env_scenario))
         policy = built[key]
         if scenario == "sweep":
             sweep[name] = evaluate(
@@ -263,11 +309,9 @@ def compare(
     text = _report_text(
         rows, sweep, agent_paths, names, table, episodes, seed, command,
         os.path.relpath(traj_png, out_dir), os.path.relpath(sweep_png, out_dir),
-        time.monotonic() - start,
+        time.monotonic() - start, mismatch,
     )  # fmt: skip
-    tmp = report.with_name(".REPORT.md.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, report)
+    write_text(report, text)
     return {
         "rows": rows,
         "sweep": {
@@ -278,11 +322,23 @@ def compare(
             }
             for name, r in sweep.items()
         },
+        "env_mismatch": {
+            name: {k: [_plain(a), _plain(b)] for k, (a, b) in diffs.items()}
+            for name, diffs in mismatch.items()
+        },
         "report": str(report),
         "figures": [str(traj_png), str(sweep_png)],
         "wall_time_s": time.monotonic() - start,
         "table_text": table,
     }
+
+
+def _plain(value: Any) -> Any:
+    return value if isinstance(value, (int, float, str, bool, type(None))) else repr(value)
+
+
+def _mismatch_text(diffs: dict[str, tuple[Any, Any]]) -> str:
+    return ", ".join(f"{k} {_plain(a)!r} (here {_plain(b)!r})" for k, (a, b) in diffs.items())
 
 
 def _report_text(
@@ -297,6 +353,7 @@ def _report_text(
     traj_png: str,
     sweep_png: str,
     wall: float,
+    mismatch: dict[str, dict[str, tuple[Any, Any]]],
 ) -> str:
     by = {(r["policy"], r["scenario"]): r for r in rows}
     cfg = SlewConfig()
@@ -342,9 +399,19 @@ def _report_text(
         lines += [
             "",
             "Target: the paper's slew within 1 deg, at rest (|omega| <= 1e-3 rad/s), with min "
-            "m > 0.1. Agent wall times are on this project's 2-core machine (one torch thread).",
+            f"m > {MIN_MEASURE_TARGET:g}. Agent wall times are on this project's 2-core machine "
+            "(one torch thread).",
             "",
         ]
+        if mismatch:
+            lines += [
+                "Trained with other env kwargs than the default env every policy is compared "
+                "in here (they change rewards, tolerances or scenario parameters, not what the "
+                "agent observes; its return above is the default env's): "
+                + "; ".join(f"`{n}`: {_mismatch_text(d)}" for n, d in mismatch.items())
+                + ".",
+                "",
+            ]
         ref = by[("reference", "paper_yaw_offset")]
         best_path = max(
             agent_paths,

@@ -85,7 +85,8 @@ class ResidualWrapper(gym.Wrapper):
         a_base, _ = self.base.predict(
             self._obs[None, :], episode_start=np.array([self._start]), deterministic=True
         )
-        a = combine(a_base[0], np.asarray(action, dtype=np.float64).reshape(4), self.scale)
+        shape = self.env.action_space.shape
+        a = combine(a_base[0], np.asarray(action, dtype=np.float64).reshape(shape), self.scale)
         obs, reward, terminated, truncated, info = self.env.step(a)
         self._obs, self._start = obs, False
         info["base_action"] = a_base[0]
@@ -120,7 +121,8 @@ class ResidualVecEnv(VecEnvWrapper):
         if self._obs is None:
             raise RuntimeError("step_async: call reset() first")
         a_base, _ = self.base.predict(self._obs, episode_start=self._starts, deterministic=True)
-        a = combine(a_base, np.asarray(actions).reshape(self.num_envs, 4), self.scale)
+        shape = (self.num_envs, *self.action_space.shape)
+        a = combine(a_base, np.asarray(actions).reshape(shape), self.scale)
         self.venv.step_async(a)
 
     def step_wait(self) -> VecEnvStepReturn:
@@ -134,11 +136,14 @@ class ResidualPolicy:
     """``base`` plus a trained agent's correction, as one ``Policy`` (``predict``).
 
     ``agent`` is any ``Policy`` on the same (raw) observations, e.g. an SB3 model with its
-    observation normalization applied (:func:`training.agents.load_policy`).
+    observation normalization applied (:func:`training.agents.load_policy`); its
+    ``metadata`` and ``env_mismatch``, where it has them, are this policy's too.
     """
 
     def __init__(self, base: Policy, agent: Policy, scale: float) -> None:
         self.base, self.agent, self.scale = base, agent, check_scale(scale)
+        self.metadata = getattr(agent, "metadata", None)
+        self.env_mismatch = dict(getattr(agent, "env_mismatch", {}))
 
     def predict(
         self,

@@ -1,17 +1,24 @@
-"""Train Stable-Baselines3 agents on CMGSlew-v0 from RL Zoo style YAML configs.
+"""Train Stable-Baselines3 agents on cmg-gym envs from RL Zoo style YAML configs.
 
 A run directory holds everything needed to use, inspect or continue a run:
 
-``config.yml`` (the hyperparameters used, RL Zoo layout), ``run.json`` (algo, seed,
-envs, residual base, command line), ``model.zip`` and ``vecnormalize.pkl`` (the
-final agent and its observation statistics), ``best/`` (the best agent on the
-evaluation set, same two files), ``checkpoints/`` (``model_<steps>_steps.zip`` with
-its ``model_vecnormalize_<steps>_steps.pkl`` and, off-policy, the latest replay
-buffer), ``tb/`` (TensorBoard), ``eval/evaluations.npz`` and ``summary.json``.
+``config.yml`` (the hyperparameters used, RL Zoo layout: one top-level key, the env
+id), ``run.json`` (algo, env id and kwargs, seed, envs, residual base, command
+lines), the final agent in the safe format of :mod:`training.agent_format`
+(``agent.json``, ``policy.safetensors``, ``normalization.json``: what
+:func:`training.agents.load_policy` loads) and in SB3's own (``model.zip``,
+``vecnormalize.pkl``), ``best/`` (the best agent on the evaluation set, both formats),
+``checkpoints/`` (``model_<steps>_steps.zip`` with its
+``model_vecnormalize_<steps>_steps.pkl`` and, off-policy, the latest replay buffer),
+``tb/`` (TensorBoard), ``eval/evaluations.npz`` and ``summary.json``.
+
+``--resume`` reads the checkpoints, which are SB3 pickles: it trusts them as the
+user's own run's files, and says so.
 """
 
 from __future__ import annotations
 
+import ast
 import copy
 import json
 import math
@@ -20,6 +27,7 @@ import re
 import shlex
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,7 +35,6 @@ from typing import Any
 import numpy as np
 import torch
 import yaml
-from stable_baselines3 import PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import (
     BaseCallback,
@@ -46,12 +53,13 @@ from stable_baselines3.common.vec_env import (
     VecNormalize,
 )
 
-from cmg_gym.cli import write_json
-from cmg_gym.config import SlewConfig
+from baselines.evaluation import MIN_MEASURE_TARGET, EvaluationResult, evaluate
+from cmg_gym.io import atomic_write, write_json
+from training.agent_format import ACTIVATIONS, ALGOS, model_exporter
+from training.agents import acting_env, cmg_env_ids, load_policy, trained_env
 from training.residual import DEFAULT_SCALE, ResidualVecEnv, ResidualWrapper, check_scale
 from training.vec_env import ENV_ID, SB3VecEnv
 
-ALGOS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3}
 CONFIG_DIR = Path(__file__).parent / "configs"
 RESIDUAL_WRAPPER = "training.residual.ResidualWrapper"
 VEC_BACKENDS = ("native", "subproc", "dummy")
@@ -64,19 +72,34 @@ def default_config_path(algo: str, residual: bool) -> Path:
     return CONFIG_DIR / f"{algo}{'_residual' if residual else ''}.yml"
 
 
-def read_config(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """The ``CMGSlew-v0`` entry of an RL Zoo hyperparameter file."""
+def read_env_config(path: str | os.PathLike[str]) -> tuple[str, dict[str, Any]]:
+    """``(env id, hyperparameters)`` of an RL Zoo hyperparameter file: its single
+    top-level key is a cmg-gym env id (e.g. ``CMGSlew-v0``)."""
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"config: no such file {p}")
     with p.open() as fh:
-        data = yaml.safe_load(fh)
-    if not isinstance(data, dict) or ENV_ID not in data:
-        raise ValueError(f"config {p}: expected a top-level key {ENV_ID!r} (RL Zoo layout)")
-    hp = data[ENV_ID]
+        try:
+            data = yaml.safe_load(fh)
+        except yaml.YAMLError as exc:
+            raise ValueError(f"config {p}: not valid YAML: {exc}") from None
+    ids = ", ".join(cmg_env_ids())
+    if not isinstance(data, dict) or len(data) != 1:
+        keys = list(data) if isinstance(data, dict) else type(data).__name__
+        raise ValueError(
+            f"config {p}: expected one top-level key, the env id ({ids}; RL Zoo layout), got {keys}"
+        )
+    env_id, hp = next(iter(data.items()))
+    if env_id not in cmg_env_ids():
+        raise ValueError(f"config {p}: top-level key {env_id!r} is not a cmg-gym env id ({ids})")
     if not isinstance(hp, dict):
-        raise ValueError(f"config {p}: {ENV_ID!r} must map hyperparameter names to values")
-    return copy.deepcopy(hp)
+        raise ValueError(f"config {p}: {env_id!r} must map hyperparameter names to values")
+    return env_id, copy.deepcopy(hp)
+
+
+def read_config(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The hyperparameters of an RL Zoo hyperparameter file (see :func:`read_env_config`)."""
+    return read_env_config(path)[1]
 
 
 def _schedule(value: Any, name: str) -> Any:
@@ -91,14 +114,52 @@ def _schedule(value: Any, name: str) -> Any:
 
 
 def _eval_kwargs(text: str, name: str) -> dict[str, Any]:
-    """Evaluate an RL Zoo ``policy_kwargs``-style string with only ``dict`` and ``nn`` in scope."""
+    """Read an RL Zoo ``policy_kwargs``-style string, ``dict(net_arch=[64, 64],
+    activation_fn=nn.Tanh)``, without running it: only ``dict(...)`` with keyword
+    arguments, ``{...}``, lists, tuples, numbers, strings, ``True``/``False``/``None`` and
+    ``nn.<activation>`` (the activations the safe agent format knows) are accepted."""
+
+    def value(node: ast.AST) -> Any:
+        if isinstance(node, ast.Constant) and isinstance(
+            node.value, (int, float, str, bool, type(None))
+        ):
+            return node.value
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
+            inner = value(node.operand)
+            if isinstance(inner, (int, float)) and not isinstance(inner, bool):
+                return -inner if isinstance(node.op, ast.USub) else inner
+        if isinstance(node, (ast.List, ast.Tuple)):
+            items = [value(e) for e in node.elts]
+            return items if isinstance(node, ast.List) else tuple(items)
+        if isinstance(node, ast.Dict) and all(k is not None for k in node.keys):
+            return {value(k): value(v) for k, v in zip(node.keys, node.values, strict=True)}
+        if (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Name)
+            and node.func.id == "dict"
+            and not node.args
+            and all(k.arg is not None for k in node.keywords)
+        ):
+            return {k.arg: value(k.value) for k in node.keywords}
+        if (
+            isinstance(node, ast.Attribute)
+            and isinstance(node.value, ast.Name)
+            and node.value.id == "nn"
+            and node.attr in ACTIVATIONS
+        ):
+            return ACTIVATIONS[node.attr]
+        raise ValueError(f"{ast.unparse(node)!r} is not allowed here")
+
     try:
-        value = eval(text, {"__builtins__": {}}, {"dict": dict, "nn": torch.nn})  # noqa: S307
-    except Exception as exc:
-        raise ValueError(f"{name}: cannot evaluate {text!r}: {exc}") from exc
-    if not isinstance(value, dict):
-        raise ValueError(f"{name}: expected a dict, got {value!r}")
-    return value
+        result = value(ast.parse(text.strip(), mode="eval").body)
+    except (SyntaxError, ValueError) as exc:
+        raise ValueError(
+            f"{name}: cannot read {text!r}: {exc} (allowed: dict(...), lists, numbers, "
+            f"strings, True/False/None, nn.{{{', '.join(sorted(ACTIVATIONS))}}})"
+        ) from None
+    if not isinstance(result, dict):
+        raise ValueError(f"{name}: expected a dict, got {result!r}")
+    return result
 
 
 @dataclass
@@ -114,12 +175,16 @@ class TrainSpec:
     residual: str | None
     residual_scale: float
     algo_kwargs: dict[str, Any] = field(default_factory=dict)
+    env_id: str = ENV_ID
+    noise_std: float | None = None
+    """Standard deviation of Gaussian action noise (``noise_type: normal``), off-policy."""
 
     @classmethod
     def from_hyperparams(
-        cls, algo: str, hp: dict[str, Any], residual: str | None = None
+        cls, algo: str, hp: dict[str, Any], residual: str | None = None, env_id: str = ENV_ID
     ) -> TrainSpec:
-        """Parse RL Zoo hyperparameters; ``residual`` overrides the config's residual base."""
+        """Parse RL Zoo hyperparameters for ``env_id``; ``residual`` overrides the config's
+        residual base."""
         if algo not in ALGOS:
             raise ValueError(f"algo: expected one of {sorted(ALGOS)}, got {algo!r}")
         hp = copy.deepcopy(hp)
@@ -129,7 +194,7 @@ class TrainSpec:
             raise ValueError("config: n_timesteps and n_envs must be >= 1")
         policy = hp.pop("policy", "MlpPolicy")
         env_kwargs = dict(hp.pop("env_kwargs", None) or {})
-        SlewConfig(**env_kwargs)  # validate now, with the argument's name in the error
+        acting_env(env_id, env_kwargs)  # validate now, with the argument's name in the error
         normalize = hp.pop("normalize", False)
         if isinstance(normalize, str):
             normalize = _eval_kwargs(normalize, "normalize")
@@ -164,7 +229,8 @@ class TrainSpec:
         if noise_type is not None:
             if noise_type != "normal":
                 raise ValueError(f"noise_type: only 'normal' is supported, got {noise_type!r}")
-            hp["action_noise"] = NormalActionNoise(np.zeros(4), float(noise_std) * np.ones(4))
+            if isinstance(noise_std, bool) or not isinstance(noise_std, (int, float)):
+                raise ValueError(f"noise_std: expected a number, got {noise_std!r}")
         return cls(
             algo=algo,
             n_timesteps=n_timesteps,
@@ -175,7 +241,19 @@ class TrainSpec:
             residual=base,
             residual_scale=scale,
             algo_kwargs=hp,
+            env_id=env_id,
+            noise_std=None if noise_type is None else float(noise_std),
         )
+
+    def algo_arguments(self, action_space: Any) -> dict[str, Any]:
+        """The algorithm's keyword arguments, action noise (sized by the env) included."""
+        kwargs = dict(self.algo_kwargs)
+        if self.noise_std is not None:
+            shape = action_space.shape
+            kwargs["action_noise"] = NormalActionNoise(
+                np.zeros(shape), self.noise_std * np.ones(shape)
+            )
+        return kwargs
 
 
 def make_env(spec: TrainSpec, n_envs: int, seed: int | None, backend: str = "native") -> VecEnv:
@@ -183,7 +261,7 @@ def make_env(spec: TrainSpec, n_envs: int, seed: int | None, backend: str = "nat
     if backend not in VEC_BACKENDS:
         raise ValueError(f"vec env: expected one of {VEC_BACKENDS}, got {backend!r}")
     if backend == "native":
-        venv: VecEnv = SB3VecEnv(n_envs, **spec.env_kwargs)
+        venv: VecEnv = SB3VecEnv(n_envs, env_id=spec.env_id, **spec.env_kwargs)
         if spec.residual is not None:
             venv = ResidualVecEnv(venv, venv.config, spec.residual, spec.residual_scale)
         venv = VecMonitor(venv)
@@ -193,7 +271,7 @@ def make_env(spec: TrainSpec, n_envs: int, seed: int | None, backend: str = "nat
             wrapper = ResidualWrapper
             wrapper_kwargs = {"base": spec.residual, "scale": spec.residual_scale}
         venv = make_vec_env(
-            ENV_ID,
+            spec.env_id,
             n_envs=n_envs,
             env_kwargs=spec.env_kwargs,
             wrapper_class=wrapper,
@@ -209,8 +287,8 @@ class FixedSeedVecEnv(SB3VecEnv):
     """An :class:`SB3VecEnv` that reseeds with the same seed at every ``reset()``, so each
     evaluation of ``EvalCallback`` runs the same episodes."""
 
-    def __init__(self, num_envs: int, seed: int, **env_kwargs: Any) -> None:
-        super().__init__(num_envs, **env_kwargs)
+    def __init__(self, num_envs: int, seed: int, env_id: str = ENV_ID, **env_kwargs: Any) -> None:
+        super().__init__(num_envs, env_id=env_id, **env_kwargs)
         self.fixed_seed = seed
 
     def reset(self) -> np.ndarray:
@@ -220,7 +298,7 @@ class FixedSeedVecEnv(SB3VecEnv):
 
 def make_eval_env(spec: TrainSpec, episodes: int, seed: int = EVAL_SEED) -> VecEnv:
     """One episode per sub-env of a fixed seeded set, raw rewards, frozen normalization."""
-    venv: VecEnv = FixedSeedVecEnv(episodes, seed, **spec.env_kwargs)
+    venv: VecEnv = FixedSeedVecEnv(episodes, seed, spec.env_id, **spec.env_kwargs)
     if spec.residual is not None:
         venv = ResidualVecEnv(venv, venv.config, spec.residual, spec.residual_scale)
     venv = VecMonitor(venv)
@@ -236,15 +314,13 @@ def _obs_norm(spec: TrainSpec) -> dict[str, Any]:
 
 def _replace(save: Any, path: Path) -> None:
     """Write through ``save(tmp)`` then rename, so a kill never leaves a truncated file."""
-    tmp = path.with_name(f".{path.name}.tmp{path.suffix}")
-    save(str(tmp))
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: save(str(tmp)))
 
 
 class RunCheckpointCallback(CheckpointCallback):
     """SB3's ``CheckpointCallback`` with atomic writes: normalization (and replay buffer)
     first, the model last, so a model file marks a complete checkpoint. Only the newest
-    replay buffer is kept (they are large)."""
+    complete checkpoint's replay buffer is kept (they are large)."""
 
     def _on_step(self) -> bool:
         if self.n_calls % self.save_freq == 0:
@@ -256,27 +332,32 @@ class RunCheckpointCallback(CheckpointCallback):
         vn = self.model.get_vec_normalize_env()
         if vn is not None:
             _replace(vn.save, Path(self._checkpoint_path("vecnormalize_", extension="pkl")))
+        buffer = None
         if self.save_replay_buffer and getattr(self.model, "replay_buffer", None) is not None:
-            path = Path(self._checkpoint_path("replay_buffer_", extension="pkl"))
-            _replace(self.model.save_replay_buffer, path)
-            for old in path.parent.glob("model_replay_buffer_*_steps.pkl"):
-                if old != path:
-                    old.unlink(missing_ok=True)
+            buffer = Path(self._checkpoint_path("replay_buffer_", extension="pkl"))
+            _replace(self.model.save_replay_buffer, buffer)
         _replace(self.model.save, Path(self._checkpoint_path(extension="zip")))
+        # Only now: a kill before the model is written leaves the previous checkpoint,
+        # which still needs its own replay buffer.
+        if buffer is not None:
+            for old in buffer.parent.glob("model_replay_buffer_*_steps.pkl"):
+                if old != buffer:
+                    old.unlink(missing_ok=True)
 
 
-class SaveNormalizationOnBest(BaseCallback):
-    """Save the ``VecNormalize`` statistics beside ``EvalCallback``'s best model."""
+class SaveBestAgent(BaseCallback):
+    """Save the agent in the safe format (and the ``VecNormalize`` pickle) beside
+    ``EvalCallback``'s best model (``callback_on_new_best``)."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, best_dir: Path, export: Callable[[BaseAlgorithm, Path], Path]) -> None:
         super().__init__()
-        self.path = path
+        self.best_dir, self.export = best_dir, export
 
     def _on_step(self) -> bool:
         vn = self.model.get_vec_normalize_env()
         if vn is not None:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            _replace(vn.save, self.path)
+            _replace(vn.save, self.best_dir / "vecnormalize.pkl")
+        self.export(self.model, self.best_dir)
         return True
 
 
@@ -304,35 +385,108 @@ def latest_checkpoint(run_dir: Path) -> tuple[int, Path] | None:
     return max(found) if found else None
 
 
-def _dump_config(path: Path, hp: dict[str, Any]) -> None:
+def _dump_config(path: Path, env_id: str, hp: dict[str, Any]) -> None:
     with path.open("w") as fh:
-        yaml.safe_dump({ENV_ID: hp}, fh, sort_keys=False)
+        yaml.safe_dump({env_id: hp}, fh, sort_keys=False)
 
 
-def paper_slew_check(policy: Any, env_kwargs: dict[str, Any]) -> dict[str, float]:
-    """Run ``policy`` once on the paper's slew: final error, rate and minimum ``m``."""
-    import gymnasium as gym
+def evaluate_agent(
+    agent_dir: str | Path, scenario: str | None, episodes: int, seed: int
+) -> EvaluationResult:
+    """:func:`baselines.evaluation.evaluate` of a saved agent in the env it was trained
+    in (env id and kwargs), on ``scenario`` (default: its training scenario)."""
+    recorded = trained_env(agent_dir)
+    if recorded is None:
+        raise ValueError(f"evaluate: {agent_dir} records no training env")
+    env_id, env_kwargs = recorded
+    kwargs = {k: v for k, v in env_kwargs.items() if k != "scenario"}
+    env = acting_env(env_id, env_kwargs if scenario is None else {**kwargs, "scenario": scenario})
+    policy = load_policy(agent_dir, env.config, env_id=env_id)
+    return evaluate(
+        policy, env.config.scenario, episodes, seed, env_kwargs=kwargs, progress=False,
+        env_id=env_id, policy_name=str(agent_dir),
+    )  # fmt: skip
 
-    kwargs = {**env_kwargs, "scenario": "paper"}
-    env = gym.make(ENV_ID, **kwargs)
-    obs, info = env.reset(seed=0)
-    min_m = info["singularity_measure"]
-    done = False
-    start = True
-    while not done:
-        action, _ = policy.predict(obs, episode_start=np.array([start]), deterministic=True)
-        obs, _, terminated, truncated, info = env.step(action)
-        start = False
-        min_m = min(min_m, info["singularity_measure"])
-        done = terminated or truncated
-    env.close()
+
+def final_evaluation(agent_dir: str | Path, episodes: int) -> dict[str, Any]:
+    """The fixed evaluation set (episode i seeded ``EVAL_SEED + i``, the training
+    scenario, deterministic): its ``summary.json`` entries."""
+    a = evaluate_agent(agent_dir, None, episodes, EVAL_SEED).aggregate
     return {
-        "paper_final_error_deg": float(info["attitude_error_deg"]),
-        "paper_final_rate_deg_per_s": math.degrees(float(np.linalg.norm(info["omega"]))),
-        "paper_min_singularity_measure": float(min_m),
-        "paper_success": bool(info["is_success"]),
-        "paper_target_met": bool(info["is_success"] and min_m > 0.1),
+        "final_eval_episodes": episodes,
+        "final_eval_seed": EVAL_SEED,
+        "final_eval_success_rate": a["success_rate"],
+        "final_eval_mean_return": a["episode_return_mean"],
+        "final_eval_std_return": a["episode_return_std"],
     }
+
+
+def paper_slew_check(agent_dir: str | Path) -> dict[str, Any]:
+    """The agent once on the paper's slew (seed 0): final error, rate, minimum ``m`` and
+    whether it meets the agents' target (success with ``m > MIN_MEASURE_TARGET``)."""
+    e = evaluate_agent(agent_dir, "paper", 1, 0).episodes[0]
+    return {
+        "paper_final_error_deg": e["final_error_deg"],
+        "paper_final_rate_deg_per_s": math.degrees(e["final_body_rate"]),
+        "paper_min_singularity_measure": e["min_singularity_measure"],
+        "paper_success": e["success"],
+        "paper_target_met": e["success"] and e["min_singularity_measure"] > MIN_MEASURE_TARGET,
+    }
+
+
+def _read_run(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise FileNotFoundError(f"--resume: {path} not found (not a run?)")
+    try:
+        run = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"--resume: {path} is not valid JSON: {exc}") from None
+    if not isinstance(run, dict):
+        raise ValueError(f"--resume: {path} must hold a JSON object")
+    return run
+
+
+def _restore(
+    run_dir: Path,
+    steps: int,
+    zip_path: Path,
+    cls: type[BaseAlgorithm],
+    spec: TrainSpec,
+    venv: VecEnv,
+) -> BaseAlgorithm:
+    """The model of a checkpoint with everything training needs to go on from it: weights
+    and optimizer state (the zip), normalization statistics, and the replay buffer."""
+    ckpt_dir = run_dir / "checkpoints"
+    vn_path = ckpt_dir / f"model_vecnormalize_{steps}_steps.pkl"
+    rb_path = ckpt_dir / f"model_replay_buffer_{steps}_steps.pkl"
+    off_policy = issubclass(cls, OffPolicyAlgorithm)
+    print(
+        f"resume: loading {zip_path.name}"
+        + (f", {vn_path.name}" if spec.normalize is not None else "")
+        + (f", {rb_path.name}" if off_policy else "")
+        + f" from {run_dir}: SB3 pickles, trusted as your own run's files"
+    )
+    if spec.normalize is not None:
+        if not vn_path.is_file():
+            raise ValueError(f"--resume: {vn_path} is missing (the checkpoint's statistics)")
+        venv = VecNormalize.load(str(vn_path), venv)
+    model = cls.load(str(zip_path), env=venv, device="cpu", tensorboard_log=str(run_dir / "tb"))
+    if off_policy:
+        if rb_path.is_file():
+            model.load_replay_buffer(str(rb_path))
+        else:
+            print(f"resume: {rb_path.name} is missing; the replay buffer starts empty")
+    # SB3 would reset the env in learn() with the statistics updating on the reset batch;
+    # reset here with them frozen, so training goes on from the checkpoint's statistics.
+    vn = model.get_vec_normalize_env()
+    if vn is not None:
+        was_training, vn.training = vn.training, False
+    model._last_obs = model.env.reset()
+    model._last_episode_starts = np.ones((model.env.num_envs,), dtype=bool)
+    if vn is not None:
+        vn.training = was_training
+        model._last_original_obs = vn.get_original_obs()
+    return model
 
 
 def train(
@@ -351,23 +505,34 @@ def train(
     max_minutes: float | None = None,
     progress: bool = True,
     command: str | None = None,
+    callbacks: list[BaseCallback] | None = None,
 ) -> dict[str, Any]:
-    """Train (or, with ``resume``, continue) one agent; returns the run's ``summary.json``."""
+    """Train (or, with ``resume``, continue) one agent; returns the run's ``summary.json``.
+
+    ``callbacks`` are appended to the run's own (checkpoints, evaluation, wall-clock
+    limit), e.g. for a hyperparameter search.
+    """
     torch.set_num_threads(1)
     command = command if command is not None else shlex.join(sys.argv)
     if resume:
         if out is None:
             raise ValueError("--resume: give the run directory to continue with --out")
         run_dir = Path(out)
-        if not (run_dir / "run.json").is_file():
-            raise FileNotFoundError(f"--resume: {run_dir / 'run.json'} not found (not a run?)")
-        run = json.loads((run_dir / "run.json").read_text())
-        algo, seed, residual = run["algo"], run["seed"], run["residual"]
-        hp = read_config(run_dir / "config.yml")
-        spec = TrainSpec.from_hyperparams(algo, hp)
-        n_envs, vec_env = run["n_envs"], run["vec_env"]
-        eval_episodes, eval_every = run["eval_episodes"], run["eval_every"]
-        checkpoint_every = run["checkpoint_every"]
+        run = _read_run(run_dir / "run.json")
+        try:
+            algo, seed, residual = run["algo"], run["seed"], run["residual"]
+            n_envs, vec_env = run["n_envs"], run["vec_env"]
+            eval_episodes, eval_every = run["eval_episodes"], run["eval_every"]
+            checkpoint_every = run["checkpoint_every"]
+        except KeyError as exc:
+            raise ValueError(f"--resume: {run_dir / 'run.json'} has no {exc}") from None
+        env_id, hp = read_env_config(run_dir / "config.yml")
+        if run.setdefault("env_id", env_id) != env_id:
+            raise ValueError(
+                f"--resume: {run_dir / 'run.json'} says env id {run['env_id']!r}, "
+                f"config.yml {env_id!r}"
+            )
+        spec = TrainSpec.from_hyperparams(algo, hp, env_id=env_id)
         if timesteps is not None:
             spec.n_timesteps = int(timesteps)
         run["commands"].append(command)
@@ -377,12 +542,12 @@ def train(
         path = config if config is not None else default_config_path(algo, residual is not None)
         if not Path(path).is_file() and config is None:
             path = default_config_path(algo, False)
-        hp = read_config(path)
+        env_id, hp = read_env_config(path)
         if timesteps is not None:
             hp["n_timesteps"] = int(timesteps)
         if n_envs is not None:
             hp["n_envs"] = int(n_envs)
-        spec = TrainSpec.from_hyperparams(algo, hp, residual)
+        spec = TrainSpec.from_hyperparams(algo, hp, residual, env_id=env_id)
         if spec.residual is not None and residual is None:
             residual = spec.residual
         if residual is not None:
@@ -396,11 +561,12 @@ def train(
         if (run_dir / "run.json").exists():
             raise ValueError(f"--out: {run_dir} already holds a run; use --resume or a new dir")
         run_dir.mkdir(parents=True, exist_ok=True)
-        _dump_config(run_dir / "config.yml", hp)
+        _dump_config(run_dir / "config.yml", env_id, hp)
         eval_every = eval_every or max(spec.n_timesteps // 20, 1_000)
         checkpoint_every = checkpoint_every or max(spec.n_timesteps // 10, 1_000)
         run = {
             "algo": algo,
+            "env_id": env_id,
             "seed": seed,
             "n_envs": n_envs,
             "vec_env": vec_env,
@@ -415,6 +581,9 @@ def train(
             "commands": [command],
         }
     write_json(run_dir / "run.json", run)
+    export = model_exporter(
+        algo, spec.env_id, spec.env_kwargs, residual, spec.residual_scale if residual else None
+    )
 
     venv = make_env(spec, n_envs, seed, vec_env)
     eval_env = make_eval_env(spec, eval_episodes)
@@ -423,13 +592,7 @@ def train(
     ckpt = latest_checkpoint(run_dir) if resume else None
     if ckpt is not None:
         steps, zip_path = ckpt
-        vn_path = run_dir / "checkpoints" / f"model_vecnormalize_{steps}_steps.pkl"
-        if spec.normalize is not None:
-            venv = VecNormalize.load(str(vn_path), venv)
-        model = cls.load(str(zip_path), env=venv, device="cpu", tensorboard_log=str(run_dir / "tb"))
-        rb = run_dir / "checkpoints" / f"model_replay_buffer_{steps}_steps.pkl"
-        if off_policy and rb.is_file():
-            model.load_replay_buffer(str(rb))
+        model = _restore(run_dir, steps, zip_path, cls, spec, venv)
         print(f"resuming {run_dir} from {zip_path.name} ({model.num_timesteps} steps)")
     else:
         if resume:
@@ -443,7 +606,7 @@ def train(
             device="cpu",
             verbose=0,
             tensorboard_log=str(run_dir / "tb"),
-            **spec.algo_kwargs,
+            **spec.algo_arguments(venv.action_space),
         )
     checkpoints = RunCheckpointCallback(
         save_freq=max(checkpoint_every // n_envs, 1),
@@ -452,7 +615,7 @@ def train(
         save_replay_buffer=off_policy,
         save_vecnormalize=True,
     )
-    callbacks: list[BaseCallback] = [
+    run_callbacks: list[BaseCallback] = [
         checkpoints,
         EvalCallback(
             eval_env,
@@ -461,19 +624,20 @@ def train(
             best_model_save_path=str(run_dir / "best"),
             log_path=str(run_dir / "eval"),
             deterministic=True,
-            callback_on_new_best=SaveNormalizationOnBest(run_dir / "best" / "vecnormalize.pkl"),
+            callback_on_new_best=SaveBestAgent(run_dir / "best", export),
             verbose=0,
         ),
     ]
     if max_minutes is not None:
-        callbacks.append(WallClockLimit(60.0 * max_minutes))
+        run_callbacks.append(WallClockLimit(60.0 * max_minutes))
+    run_callbacks += list(callbacks or [])
     remaining = spec.n_timesteps - model.num_timesteps
     start = time.monotonic()
     try:
         if remaining > 0:
             model.learn(
                 total_timesteps=remaining,
-                callback=CallbackList(callbacks),
+                callback=CallbackList(run_callbacks),
                 progress_bar=progress,
                 reset_num_timesteps=not resume or ckpt is None,
                 tb_log_name=algo.upper(),
@@ -488,12 +652,10 @@ def train(
     vn = model.get_vec_normalize_env()
     if vn is not None:
         _replace(vn.save, run_dir / "vecnormalize.pkl")
-    returns, successes = final_evaluation(model, spec, eval_episodes, vn)
-    from training.agents import load_policy
-
-    policy = load_policy(str(run_dir), SlewConfig(**spec.env_kwargs))
+    export(model, run_dir)
     summary = {
         "algo": algo,
+        "env_id": spec.env_id,
         "residual": residual,
         "timesteps": int(model.num_timesteps),
         "target_timesteps": spec.n_timesteps,
@@ -502,12 +664,8 @@ def train(
         "wall_time_s": run["wall_time_s"],
         "seed": seed,
         "env_kwargs": spec.env_kwargs,
-        "final_eval_episodes": eval_episodes,
-        "final_eval_seed": EVAL_SEED,
-        "final_eval_success_rate": float(np.mean(successes)),
-        "final_eval_mean_return": float(np.mean(returns)),
-        "final_eval_std_return": float(np.std(returns)),
-        **paper_slew_check(policy, spec.env_kwargs),
+        **final_evaluation(run_dir, eval_episodes),
+        **paper_slew_check(run_dir),
         "command": command,
         "commands": run["commands"],
     }
@@ -515,25 +673,3 @@ def train(
     venv.close()
     eval_env.close()
     return summary
-
-
-def final_evaluation(
-    model: BaseAlgorithm, spec: TrainSpec, episodes: int, vn: VecNormalize | None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Return and ``is_success`` of each episode of the fixed evaluation set, deterministic."""
-    env = make_eval_env(spec, episodes)
-    if vn is not None and isinstance(env, VecNormalize):
-        env.obs_rms = copy.deepcopy(vn.obs_rms)
-    obs = env.reset()
-    returns = np.zeros(episodes)
-    success = np.zeros(episodes, dtype=bool)
-    finished = np.zeros(episodes, dtype=bool)
-    while not finished.all():
-        action, _ = model.predict(obs, deterministic=True)
-        obs, _, dones, infos = env.step(action)
-        for i in np.flatnonzero(dones & ~finished):
-            success[i] = infos[i]["is_success"]
-            returns[i] = infos[i]["episode"]["r"]
-        finished |= dones
-    env.close()
-    return returns, success

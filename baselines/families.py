@@ -1,0 +1,262 @@
+"""Task families of the steering benchmark: where classical steering breaks.
+
+Each :class:`Family` is a documented, seeded task with one difficulty parameter: the
+env keyword arguments (task features of :mod:`cmg_gym.tasks`, horizon) and reset
+options of each difficulty level, on one base scenario. ``cmg-gym benchmark``
+(:mod:`training.benchmark`) sweeps every policy over every family's levels. Level 0
+of each family is the nominal task.
+
+The families, and the fair classical opponents built for each
+(:func:`classical_policies`): the paper's reference controller (tracking its
+open-loop plan, Eq. 18 and Eq. 19); the reference re-planning from the measured
+state where the helper exists; the Eq. (18) regulator with each steering law of
+:mod:`baselines.steering`; and ``gsr_tuned``, the GSR-steered regulator with the gains
+a GNC engineer would choose for the family (documented per family in
+:data:`TUNED_GAINS`). The paper's gains stay the default everywhere else.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from baselines.evaluation import yaw_offset_options
+from baselines.policy import Policy
+from cmg_gym.config import SlewConfig, make_config
+
+
+@dataclass(frozen=True)
+class Family:
+    """One task family: a name, what it varies, its levels and what each level sets."""
+
+    name: str
+    description: str
+    parameter: str
+    """What the difficulty is, with its unit (the plots' x axis)."""
+    levels: tuple[float, ...]
+    """Difficulty values, easiest (nominal) first."""
+    scenario: str
+    env_kwargs: Callable[[float], dict[str, Any]]
+    """Level -> CMGSlew keyword arguments (on top of ``base_kwargs``)."""
+    base_kwargs: dict[str, Any] = field(default_factory=dict)
+    options: Callable[[float, int], list[dict[str, Any]] | None] | None = None
+    """(level, episodes) -> per-episode reset options, or None."""
+    quick_levels: tuple[float, ...] = ()
+
+    def kwargs(self, level: float) -> dict[str, Any]:
+        """The env keyword arguments of ``level``."""
+        return {**self.base_kwargs, **self.env_kwargs(level)}
+
+    def config(self, level: float, env_id: str = "CMGSlew-v0") -> SlewConfig:
+        """The env config of ``level`` (what a classical policy is built from: the
+        nominal model, whatever the task features draw)."""
+        from cmg_gym.config import SlewConfigV1
+
+        cls = SlewConfigV1 if env_id == "CMGSlew-v1" else SlewConfig
+        return make_config(cls, {"scenario": self.scenario, **self.kwargs(level)})
+
+
+def _uncertainty(d: float) -> dict[str, Any]:
+    if d == 0:
+        return {}
+    return {"model_uncertainty": {"inertia": d, "wheel_momentum": d / 4, "pyramid_angle_deg": 10 * d}}
+
+
+def _sensing(d: float) -> dict[str, Any]:
+    if d == 0:
+        return {}
+    return {
+        "sensing": {
+            "attitude_noise_deg": 0.1 * d,
+            "attitude_bias_deg": d,
+            "rate_noise": 1e-4 * d,
+            "rate_bias": 2e-5 * d,
+        }
+    }
+
+
+def _disturbance(d: float) -> dict[str, Any]:
+    return {} if d == 0 else {"disturbance": {"constant_torque": d, "gravity_gradient_rate": 0.0011}}
+
+
+def _actuator(d: float) -> dict[str, Any]:
+    if d == 0:
+        return {}
+    return {
+        "actuator": {"lag_time_constant": d, "max_gimbal_acceleration": 0.5, "rate_noise": 0.002}
+    }
+
+
+def _fault(d: float) -> dict[str, Any]:
+    # d: how long before the end of the 150 s maneuver a gimbal sticks (0: no fault)
+    if d == 0:
+        return {}
+    t = 150.0 - d
+    return {"fault": {"probability": 1.0, "time_min": t, "time_max": t}}
+
+
+def _agile(t: float) -> dict[str, Any]:
+    return {"horizon": t + 50.0}
+
+
+def _yaw_options(d: float, episodes: int) -> list[dict[str, Any]]:
+    signs = np.where(np.arange(episodes) % 2 == 0, 1.0, -1.0)
+    return yaw_offset_options(np.radians(d * signs))
+
+
+FAMILIES: dict[str, Family] = {
+    f.name: f
+    for f in (
+        Family(
+            "model_uncertainty",
+            "the true inertia (each principal moment +-d), wheel momentum (+-d/4) and pyramid "
+            "angle (+-10 d deg) drawn per episode; controllers know the nominal model",
+            "inertia error bound d",
+            (0.0, 0.1, 0.25, 0.5, 0.75),
+            "paper_yaw_offset",
+            _uncertainty,
+            {"max_yaw_offset_deg": 20.0},
+            quick_levels=(0.0, 0.5),
+        ),
+        Family(
+            "sensing",
+            "attitude bias d deg and noise 0.1 d deg, rate bias 2e-5 d and noise 1e-4 d rad/s "
+            "(1 sigma per axis) in the observation",
+            "attitude bias d (deg)",
+            (0.0, 0.25, 0.5, 1.0, 2.0),
+            "paper_yaw_offset",
+            _sensing,
+            {"max_yaw_offset_deg": 20.0},
+            quick_levels=(0.0, 1.0),
+        ),
+        Family(
+            "disturbance",
+            "a constant body torque of d N m (random direction) plus LEO gravity gradient "
+            "(n = 0.0011 rad/s, random nadir)",
+            "constant torque d (N m)",
+            (0.0, 1.0, 3.0, 10.0, 30.0),
+            "paper_yaw_offset",
+            _disturbance,
+            {"max_yaw_offset_deg": 20.0},
+            quick_levels=(0.0, 10.0),
+        ),
+        Family(
+            "actuator",
+            "gimbal-rate servo lag of time constant d s, acceleration limit 0.5 rad/s^2 and "
+            "rate noise 0.002 rad/s",
+            "lag time constant d (s)",
+            (0.0, 0.5, 1.0, 2.0, 4.0),
+            "paper_yaw_offset",
+            _actuator,
+            {"max_yaw_offset_deg": 20.0},
+            quick_levels=(0.0, 2.0),
+        ),
+        Family(
+            "fault",
+            "one gimbal (drawn per episode) sticks d s before the end of the 150 s maneuver "
+            "and stays to the end: three CMGs, no null space",
+            "fault lead d (s before 150 s)",
+            (0.0, 30.0, 75.0, 120.0, 150.0),
+            "paper_yaw_offset",
+            _fault,
+            {"max_yaw_offset_deg": 20.0},
+            quick_levels=(0.0, 120.0),
+        ),
+        Family(
+            "agile",
+            "the paper's 150 deg slew in T s (plus 50 s to settle), toward the momentum "
+            "envelope (the cluster holds only 4 h sin(delta) = 1.04 h along the pyramid axis)",
+            "maneuver time T (s)",
+            (150.0, 100.0, 75.0, 60.0, 50.0),
+            "paper",
+            _agile,
+            quick_levels=(150.0, 50.0),
+        ),
+        Family(
+            "yaw_offset",
+            "the paper's slew from an initial yaw offset of +-d deg (alternating signs) while "
+            "the reference tracks the nominal plan (its domain ends near +-44 deg)",
+            "initial yaw offset d (deg)",
+            (0.0, 20.0, 40.0, 50.0, 60.0),
+            "paper",
+            lambda d: {},
+            options=_yaw_options,
+            quick_levels=(0.0, 60.0),
+        ),
+    )
+}
+"""Family name -> family; names are part of the benchmark's public output."""
+
+
+TUNED_GAINS: dict[str, dict[str, Any]] = {
+    # Stiffer attitude loop: an unknown inertia or an external torque is corrected 4x faster
+    # (steady-state error tau_d / (k I) 4x smaller); k/k1 kept at 0.2 (the paper's ratio).
+    "model_uncertainty": {"k": 0.08, "k1": 0.4},
+    "disturbance": {"k": 0.08, "k1": 0.4},
+    # Noise at these levels is far below what the 1 deg tolerance feels and a bias is not
+    # observable to any gain: the paper's gains (softer ones, k = 0.005, missed the horizon).
+    "sensing": {},
+    # A slow servo adds phase lag: more rate damping (k1 doubled), the same stiffness.
+    "actuator": {"k": 0.02, "k1": 0.2},
+    # Three CMGs: a lower momentum budget keeps far from the reduced envelope.
+    "fault": {"momentum_fraction": 0.25},
+    "yaw_offset": {},
+}
+"""Per family, the gains of ``gsr_tuned`` (:class:`baselines.policies.RegulatorPolicy`
+arguments); ``agile`` scales the momentum budget with the maneuver time instead."""
+
+
+def tuned_kwargs(family: str, level: float) -> dict[str, Any]:
+    """``gsr_tuned``'s regulator arguments for a family level."""
+    if family == "agile":
+        # the budget that makes the slew in T s: 0.35 of capacity in 150 s, scaled, capped
+        return {"momentum_fraction": min(0.35 * 150.0 / level, 0.9)}
+    return dict(TUNED_GAINS.get(family, {}))
+
+
+@functools.cache
+def agile_plan(maneuver_time: float) -> Any:
+    """The paper's slew planned (Eq. 8) for a maneuver time (s); cached."""
+    from baselines.open_loop import optimize, paper_problem, paper_solution
+
+    if maneuver_time == 150.0:
+        return paper_solution()
+    problem = dataclasses.replace(paper_problem(), duration=float(maneuver_time))
+    return optimize(problem, starts=12, seed=0)
+
+
+CLASSICAL = (
+    "reference",
+    "reference_replan",
+    "reference_no_null",
+    "pinv",
+    "sr",
+    "gsr",
+    "gradient",
+    "sda",
+    "gsr_tuned",
+)
+"""The classical policies of the benchmark."""
+
+
+def classical_policy(name: str, family: Family, level: float, env_id: str = "CMGSlew-v0") -> Policy:
+    """The classical policy ``name`` built for a family level (nominal model)."""
+    from baselines.policies import RegulatorPolicy, make_policy
+
+    config = family.config(level, env_id)
+    if name == "gsr_tuned":
+        return RegulatorPolicy(config, "gsr", **tuned_kwargs(family.name, level))
+    if family.name == "agile" and name.startswith("reference"):
+        from baselines.reference import ReferencePolicy
+
+        plan = agile_plan(level)
+        kwargs = {"maneuver_time": level} if name == "reference_replan" else {}
+        if name == "reference_replan":
+            return make_policy("reference_replan", config, solution=plan, **kwargs)
+        return ReferencePolicy.for_config(config, null_motion=name == "reference", solution=plan)
+    return make_policy(name, config)
