@@ -204,6 +204,11 @@ class CMGSteeringEnv(gym.Env):
         self._command: SteeringCommand | None = None
         self._previous = np.zeros(1)
 
+    @property
+    def target_quaternion(self) -> np.ndarray:
+        """The current episode's target attitude."""
+        return self.inner.unwrapped.target_quaternion
+
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
@@ -275,6 +280,11 @@ class CMGSteeringVectorEnv(VectorEnv):
         self._command: SteeringCommand | None = None
         self._previous = np.zeros(self.num_envs)
         self._ended = np.zeros(self.num_envs, dtype=bool)  # NEXT_STEP: reset on the next step
+
+    @property
+    def target_quaternion(self) -> np.ndarray:
+        """Each sub-env's current target attitude, ``(num_envs, 4)``."""
+        return self.inner.target_quaternion
 
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None

@@ -21,6 +21,8 @@ EXTRA_HINTS = {
     "tensorboard": "train",
     "Basilisk": "validate",
     "rl_zoo3": "zoo",
+    "optuna": "train",
+    "safetensors": "train",
 }
 
 

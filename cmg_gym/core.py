@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from cmg_gym import kernel as K
+from cmg_gym.kernel import NO_TORQUE
 from cmg_gym import layout as L
 from cmg_gym import transition
 from cmg_gym.config import SlewConfig, pack_states
@@ -50,6 +51,7 @@ class SlewBatch:
         # v1: each episode's initial gimbal angles and the previous step's action
         self.sigma0 = np.zeros((n, 4))
         self.previous_action = np.zeros((n, 4))
+        self.single_steps = 0
 
     def reset(
         self, idx: np.ndarray, ics: list[InitialCondition], rngs: list[np.random.Generator]
@@ -74,6 +76,7 @@ class SlewBatch:
             f = transition.v1_features(cfg, y_seen, x[:, L.SIGMA])
             obs = transition.v1_observation(cfg, y_seen, obs, f, np.zeros((n, 4)))
         self.x[idx], self.q_target[idx], self.steps[idx] = x, qt, 0
+        self.single_steps = int(self.steps[0])  # steps of env 0 as an int (the single env's)
         # Copy on write: earlier observations and infos handed out are views of these.
         self.y, self.obs = self.y.copy(), self.obs.copy()
         self.y[idx], self.obs[idx] = y, obs
@@ -134,20 +137,23 @@ class SlewBatch:
         # Two state buffers in turn (neither is handed out).
         self._x_spare, self.x = self.x, x_new
         self.y, self.obs, self.steps = y, obs, steps
+        self.single_steps = int(steps[0])
         return out
 
     def _step_single_v0(self, actions: np.ndarray) -> transition.Outcome:
         """:meth:`step` for one nominal CMGSlew-v0 env: the same calls on Python scalars
         (the single env's hot path, about half the cost of the batched bookkeeping)."""
-        k = int(self.steps[0]) + 1
+        k = self.single_steps + 1
         self._time[0] = k * self.config.dt
-        x_new, y, obs = K.step(
-            self.x, actions, self.q_target, self._time, model=self._model, out=self._x_spare
+        # the arrays are this batch's own (shapes fixed at construction), the actions
+        # checked by the shell: the kernel's argument checks can be skipped
+        x_new, y, obs = K.step_checked(
+            self.x, actions, self.q_target, self._time, self._model, NO_TORQUE, self._x_spare
         )
         out = transition.outcome(self.config, y[0], k)
         self._x_spare, self.x = self.x, x_new
         self.y, self.obs = y, obs
-        self.steps[0] = k
+        self.steps[0] = self.single_steps = k
         return out
 
     def info(

@@ -228,7 +228,7 @@ class CMGSlewEnv(ConfigProperties, gym.Env):
     def _info(self, reward_terms: dict[str, Any]) -> dict[str, Any]:
         """The single env's ``info``: row 0 of the batch's (views and scalars)."""
         batch = self._batch
-        info = transition.info(batch.y[0], int(batch.steps[0]) * self.config.dt, reward_terms)
+        info = transition.info(batch.y[0], batch.single_steps * self.config.dt, reward_terms)
         if batch.task is not None:
             info["task"] = {k: v[0] for k, v in batch.task.info().items()}
         return info

@@ -615,8 +615,9 @@ class KernelModel:
         return KernelModel(self.substeps, self.params, phys)
 
 
-_NO_TORQUE = np.zeros((1, 3))
-_NO_TORQUE.setflags(write=False)
+NO_TORQUE = np.zeros((1, 3))
+"""The torque argument meaning none (shared, read-only)."""
+NO_TORQUE.setflags(write=False)
 
 
 def _batch_size(
@@ -681,12 +682,28 @@ def step(
     check happens inside the compiled call (cheaper than a numpy pass), so ``out``
     may have been written, but ``x`` never is.
     """
-    torque = _NO_TORQUE if torque is None else torque
+    torque = NO_TORQUE if torque is None else torque
     n = _batch_size(x, actions, q_target, time, model, torque)
     if out is None:
         out = np.empty((n, STATE_SIZE))
     elif out.shape != (n, STATE_SIZE) or out is x:
         raise ValueError(f"kernel: out must be a new ({n}, {STATE_SIZE}) array")
+    return step_checked(x, actions, q_target, time, model, torque, out)
+
+
+def step_checked(
+    x: np.ndarray,
+    actions: np.ndarray,
+    q_target: np.ndarray,
+    time: np.ndarray,
+    model: KernelModel,
+    torque: np.ndarray,
+    out: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`step` without its argument checks, for callers that built every array to
+    the kernel's shapes themselves (:class:`cmg_gym.core.SlewBatch`: at one env the checks
+    are a third of a step's cost). Wrong shapes here are undefined behaviour."""
+    n = x.shape[0]
     y = np.empty((n, OUT_SIZE))
     obs = np.empty((n, OBS_SIZE), dtype=np.float32)
     args = (
@@ -720,13 +737,13 @@ def measure(
     rates): error quaternion ``conj(q) (x) q_target`` (scalar part >= 0), attitude error
     angle (rad), normalized singularity measure, CMG momentum (body axes), total
     inertial momentum (Eq. 2), and the reward terms of that state at zero action."""
-    n = _batch_size(x, None, q_target, time, model, _NO_TORQUE)
+    n = _batch_size(x, None, q_target, time, model, NO_TORQUE)
     y = np.empty((n, OUT_SIZE))
     obs = np.empty((n, OBS_SIZE), dtype=np.float32)
     # float32 zeros: the same compiled specialization as the usual float32 actions; serial,
     # since without substeps the call is cheap and would only skew _chooser's timings
     zeros = np.zeros((n, 4), dtype=np.float32)
     _step_serial(
-        x, zeros, q_target, time, _NO_TORQUE, 0, model.phys, model.params, np.empty_like(x), y, obs
+        x, zeros, q_target, time, NO_TORQUE, 0, model.phys, model.params, np.empty_like(x), y, obs
     )
     return y, obs

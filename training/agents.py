@@ -79,7 +79,11 @@ class ActingEnv:
 
 def cmg_env_ids() -> list[str]:
     """The registered env ids of cmg-gym."""
-    return sorted(k for k, s in gym.registry.items() if str(s.entry_point).startswith("cmg_gym."))
+    return sorted(
+        k
+        for k, s in gym.registry.items()
+        if str(s.entry_point).startswith(("cmg_gym.", "baselines."))
+    )
 
 
 def acting_env(env_id: str, env_kwargs: dict[str, Any]) -> ActingEnv:
