@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 
 from cmg_gym import kernel as K
-from cmg_gym.kernel import NO_TORQUE
 from cmg_gym import layout as L
 from cmg_gym import transition
 from cmg_gym.config import SlewConfig, pack_states
+from cmg_gym.kernel import NO_TORQUE
 from cmg_gym.scenarios import InitialCondition
 from cmg_gym.tasks import TaskState
 
