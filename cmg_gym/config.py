@@ -342,20 +342,16 @@ class SlewConfigV1(SlewConfig):
     body_rate_weight: float = 0.5
     body_rate_scale: float = 1e-4
     attitude_scale_deg: float = 0.01
-    near_target_deg: float = 5.0
     gimbal_return_weight: float = 0.5
     gimbal_return_scale_deg: float = 0.5
-    gimbal_return_after_s: float = 150.0
     smoothness_weight: float = 0.05
 
     def __post_init__(self) -> None:
         super().__post_init__()
         for name, zero in (
             ("attitude_scale_deg", False),
-            ("near_target_deg", False),
             ("gimbal_return_weight", True),
             ("gimbal_return_scale_deg", False),
-            ("gimbal_return_after_s", True),
             ("smoothness_weight", True),
         ):
             object.__setattr__(self, name, _positive(name, getattr(self, name), allow_zero=zero))

@@ -299,32 +299,30 @@ class CMGSlewV1Env(CMGSlewEnv):
     ## Rewards
 
     Per step, the sum of six terms, each <= 0 and at most its weight in size, in
-    ``info["reward_terms"]``; ``theta`` is the attitude error, ``near =
-    exp(-theta / near_target_deg)`` (1 on target, 0.007 at 5 ``near_target_deg``):
+    ``info["reward_terms"]``; ``theta`` is the attitude error:
 
     | Term | Value | Default |
     |------|-------|---------|
     | ``attitude`` | ``-attitude_weight * (theta / pi + L(theta, attitude_scale_deg, 180 deg)) / 2`` | 1.0, scale 0.01 deg |
-    | ``body_rate`` | ``-body_rate_weight * near * L(abs(omega), body_rate_scale, omega_bound)`` | 0.5, scale 1e-4 rad/s |
+    | ``body_rate`` | ``-body_rate_weight * L(abs(omega), body_rate_scale, omega_bound)`` | 0.5, scale 1e-4 rad/s |
     | ``singularity`` | ``-singularity_weight * m_s / (m + m_s)``, ``m_s = singularity_threshold`` | 0.5, ``m_s`` 0.1 |
-    | ``gimbal_return`` | ``-gimbal_return_weight * [t >= gimbal_return_after_s] * L(abs(wrap(sigma - sigma_0)), gimbal_return_scale_deg, 360 deg)`` | 0.5, scale 0.5 deg, from 150 s |
+    | ``gimbal_return`` | ``-gimbal_return_weight * L(abs(wrap(sigma - sigma_0)), gimbal_return_scale_deg, 360 deg)`` | 0.5, scale 0.5 deg |
     | ``effort`` | ``-effort_weight * mean(a^2)`` | 0.01 |
     | ``smoothness`` | ``-smoothness_weight * mean((a - a_prev)^2) / 4`` | 0.05 |
 
     The attitude term is half linear (it pulls from far away, where a logarithm is
     nearly flat) and half logarithmic (it keeps pulling to zero error: 0.01 deg still
     costs 3.5% of the weight, against 0.006% in v0). The singularity term falls
-    smoothly over all of ``m``: half its weight at
-    ``m = m_s``, a ninth at ``m = 0.8`` (a v0 agent sees no difference between
-    ``m = 0.5`` and ``m = 0.9``). The rest term applies near the target only, and
-    the gimbal-return term from ``gimbal_return_after_s`` (the paper's 150 s
-    maneuver time) to the horizon, so the slew itself may move the body and the
-    gimbals freely. (Gating the return on the error instead made arriving cost more
-    than staying away: an agent stopped 15 deg short.) With
-    ``terminate_on_singularity`` set, the ``termination`` term is
-    ``-singularity_penalty`` on the terminating step and 0 otherwise, as in v0.
-    Each term's weight is a constructor argument; ``docs/training.md`` shows what
-    removing each does to trained agents.
+    smoothly over all of ``m``: half its weight at ``m = m_s``, a ninth at ``m = 0.8``
+    (a v0 agent sees no difference between ``m = 0.5`` and ``m = 0.9``). The rest and
+    gimbal-return terms hold on every step: their logarithms make a slow motion cost
+    nearly as much as a fast one, so they price the time spent moving, and a slew pays
+    to be short and to end at rest with the gimbals home. (Gating them on the error, or
+    the return on time, made arriving cost more than staying away: agents stopped
+    9-15 deg short.) With ``terminate_on_singularity`` set, the ``termination`` term is
+    ``-singularity_penalty`` on the terminating step and 0 otherwise, as in v0. Each
+    term's weight is a constructor argument; ``docs/training.md`` shows what removing
+    each does to trained agents.
 
     ## Starting State, Episode End, success
 
@@ -341,10 +339,8 @@ class CMGSlewV1Env(CMGSlewEnv):
     | ``body_rate_weight`` | float | 0.5 | weight of the rest term |
     | ``body_rate_scale`` | float | 1e-4 | rad/s where the rest term's logarithm turns |
     | ``attitude_scale_deg`` | float | 0.01 | deg where the attitude term's logarithm turns |
-    | ``near_target_deg`` | float | 5.0 | error (deg) over which ``near`` falls by ``e`` |
     | ``gimbal_return_weight`` | float | 0.5 | weight of the gimbal-return term |
     | ``gimbal_return_scale_deg`` | float | 0.5 | deg where its logarithm turns |
-    | ``gimbal_return_after_s`` | float | 150.0 | time (s) from which the gimbal-return term counts |
     | ``smoothness_weight`` | float | 0.05 | weight of the action-change term |
 
     ## Vectorized environment

@@ -151,8 +151,6 @@ class V1Features(NamedTuple):
     """Body-rate direction times the log-scaled rate ``(N, 3)``."""
     gimbal_offset: np.ndarray
     """``wrap(sigma - sigma0)`` ``(N, 4)``, rad."""
-    near: np.ndarray
-    """``exp(-theta / near_target)`` ``(N,)``: 1 on target, ~0 far from it."""
     attitude_log: np.ndarray
     rate_log_norm: np.ndarray
     offset_log: np.ndarray
@@ -174,8 +172,7 @@ def v1_features(config: Any, y: np.ndarray, sigma0: np.ndarray) -> V1Features:
     offset = wrap_angle(y[:, L.SIGMA] - sigma0)
     off_norm = np.sqrt(np.sum(offset * offset, axis=1))
     off = _log_scale(off_norm, math.radians(config.gimbal_return_scale_deg), 2.0 * math.pi)
-    near = np.exp(-theta / math.radians(config.near_target_deg))
-    return V1Features(axis * att[:, None], w_axis * rate[:, None], offset, near, att, rate, off)
+    return V1Features(axis * att[:, None], w_axis * rate[:, None], offset, att, rate, off)
 
 
 def v1_observation(
@@ -210,15 +207,16 @@ def v1_outcome(
         # linear part: pulls from far away (a log alone is nearly flat above ~10 deg);
         # log part: keeps pulling all the way to zero error
         "attitude": -config.attitude_weight * 0.5 * (y[:, L.ERR_ANGLE] / math.pi + f.attitude_log),
-        "body_rate": -config.body_rate_weight * f.near * f.rate_log_norm,
+        # Neither term is gated: gating the rest or the gimbal-return term on the error (or
+        # the return on time) made arriving cost more than staying away, and PPO agents
+        # stopped 9-15 deg short. Ungated, they price every second spent moving (their log
+        # scales make a slow motion cost nearly as much as a fast one), so a slew pays to
+        # be short and to end at rest with the gimbals home.
+        "body_rate": -config.body_rate_weight * f.rate_log_norm,
         "singularity": -config.singularity_weight
         * config.singularity_threshold
         / (np.maximum(m, 0.0) + config.singularity_threshold),
-        # time-gated, not error-gated: a gate on the error made arriving cost more than
-        # staying away (PPO stopped 15 deg short with the gimbals 244 deg from home)
-        "gimbal_return": -config.gimbal_return_weight
-        * (np.asarray(steps) * config.dt >= config.gimbal_return_after_s)
-        * f.offset_log,
+        "gimbal_return": -config.gimbal_return_weight * f.offset_log,
         "effort": -config.effort_weight * np.mean(action * action, axis=1),
         "smoothness": -config.smoothness_weight * 0.25 * np.mean(da * da, axis=1),
     }

@@ -152,19 +152,18 @@ def test_v1_reward_terms_have_their_documented_sign_and_scale() -> None:
     assert np.all(np.diff(t["singularity"][order]) >= 0) and m.min() < 1e-6
     ms = cfg.singularity_threshold
     np.testing.assert_allclose(t["singularity"], -cfg.singularity_weight * ms / (m + ms))
-    # More gimbal drift from the start, after gimbal_return_after_s: a lower gimbal-return
-    # term, on target or not; before that time it does not count.
+    # More gimbal drift from the start: a lower gimbal-return term, on target or not.
     drift = np.array([[0.0] * 4, [0.01, 0, 0, 0], [0.2, 0, 0, 0], [1.0, -1.0, 0.5, 0]])
     t = _terms(_y(drift, q), zero)
     assert t["gimbal_return"][0] == 0.0 and np.all(np.diff(t["gimbal_return"]) < 0)
     far = _terms(_y(drift, _yaw(np.full(4, 90.0))), zero)
     np.testing.assert_allclose(far["gimbal_return"], t["gimbal_return"])
-    early = _terms(_y(drift, q), zero, steps=int(cfg.gimbal_return_after_s / cfg.dt) - 1)
-    np.testing.assert_array_equal(early["gimbal_return"], 0.0)
-    # A faster body, on target: a lower rest term.
+    # A faster body: a lower rest term; a slow motion costs nearly what a fast one does.
     omega = np.array([[0.0, 0, 0], [1e-5, 0, 0], [1e-3, 0, 0], [0.1, 0, 0]])
     t = _terms(_y(zero, q, omega), zero)
     assert t["body_rate"][0] == 0.0 and np.all(np.diff(t["body_rate"]) < 0)
+    # a motion 100 times slower still costs over a quarter as much
+    assert t["body_rate"][2] < 0.25 * t["body_rate"][3] < 0.0
     # Effort and smoothness: bigger and more abrupt actions cost more.
     a = np.array([[0.0] * 4, [0.1] * 4, [0.5] * 4, [1.0] * 4])
     t = _terms(_y(zero, q), zero, action=a, previous=-a)
