@@ -30,6 +30,7 @@ from cmg_gym.config import SlewConfig
 
 _DEG = 180.0 / math.pi  # the constant of math.degrees and np.degrees (same bits)
 _TERMS = tuple(enumerate(L.REWARD_TERM_NAMES, start=L.REWARD_TERMS.start))
+_N0, _N1, _N2, _N3 = L.REWARD_TERM_NAMES  # (a literal dict of them is 3x cheaper than zip)
 
 
 class Outcome(NamedTuple):
@@ -42,22 +43,31 @@ class Outcome(NamedTuple):
 
 
 def outcome(config: SlewConfig, y: np.ndarray, steps: Any) -> Outcome:
-    """Reward, termination, truncation and reward terms of kernel output ``y`` after
-    ``steps`` steps of the episode (an int or an array over the leading axes)."""
-    terms = {name: y[..., col] for col, name in _TERMS}
-    reward = y[..., L.REWARD]
+    """Reward, termination, truncation and reward terms of kernel output ``y`` ``(N, 32)``
+    after ``steps`` ``(N,)`` steps of the episode; for one row ``y`` ``(32,)`` and an int
+    ``steps``, the same as Python scalars."""
     threshold = config.terminate_on_singularity
+    if y.ndim == 1:
+        # One row (the single env, every step): Python scalars, much cheaper than views.
+        v = y[L.REWARD_TERMS.start : L.REWARD + 1].tolist()
+        terms: dict[str, Any] = {_N0: v[0], _N1: v[1], _N2: v[2], _N3: v[3]}
+        reward: Any = v[4]
+        terminated: Any = threshold is not None and bool(y[L.MEASURE] < threshold)
+        if threshold is not None:
+            terms["termination"] = -config.singularity_penalty if terminated else 0.0
+            reward = reward + terms["termination"]
+        # tuple.__new__: a NamedTuple's keyword-aware constructor costs a third of this
+        return tuple.__new__(Outcome, (reward, terminated, steps >= config.max_steps, terms))
+    terms = {name: y[:, col] for col, name in _TERMS}
+    reward = y[:, L.REWARD]
     if threshold is None:
         terminated = _never(y.shape[:-1])
     else:
-        terminated = y[..., L.MEASURE] < threshold
-        penalty = np.where(terminated, -config.singularity_penalty, 0.0)[
-            ()
-        ]  # [()]: a scalar for one row
+        terminated = y[:, L.MEASURE] < threshold
+        penalty = np.where(terminated, -config.singularity_penalty, 0.0)
         terms["termination"] = penalty
         reward = reward + penalty
-    truncated = (steps if isinstance(steps, np.ndarray) else np.asarray(steps)) >= config.max_steps
-    return Outcome(reward, terminated, truncated, terms)
+    return Outcome(reward, terminated, steps >= config.max_steps, terms)
 
 
 _NEVER: dict[tuple[int, ...], np.ndarray] = {}
