@@ -338,7 +338,9 @@ class SlewConfigV1(SlewConfig):
 
     version = 1
 
+    singularity_weight: float = 1.0
     singularity_threshold: float = 0.1
+    effort_weight: float = 1.0
     body_rate_weight: float = 0.5
     body_rate_scale: float = 1e-4
     attitude_scale_deg: float = 0.01

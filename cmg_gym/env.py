@@ -305,13 +305,13 @@ class CMGSlewV1Env(CMGSlewEnv):
     |------|-------|---------|
     | ``attitude`` | ``-attitude_weight * (theta / pi + L(theta, attitude_scale_deg, 180 deg)) / 2`` | 1.0, scale 0.01 deg |
     | ``body_rate`` | ``-body_rate_weight * L(abs(omega), body_rate_scale, omega_bound)`` | 0.5, scale 1e-4 rad/s |
-    | ``singularity`` | ``-singularity_weight * m_s / (m + m_s)``, ``m_s = singularity_threshold`` | 0.5, ``m_s`` 0.1 |
-    | ``gimbal_return`` | ``-gimbal_return_weight * L(abs(wrap(sigma - sigma_0)), gimbal_return_scale_deg, 360 deg)`` | 0.5, scale 0.5 deg |
-    | ``effort`` | ``-effort_weight * mean(a^2)`` | 0.01 |
+    | ``singularity`` | ``-singularity_weight * m_s / (m + m_s)``, ``m_s = singularity_threshold`` | 1.0, ``m_s`` 0.1 |
+    | ``gimbal_return`` | ``-gimbal_return_weight * (d / 360 deg + L(d, gimbal_return_scale_deg, 360 deg)) / 2``, ``d = abs(wrap(sigma - sigma_0))`` | 0.5, scale 0.5 deg |
+    | ``effort`` | ``-effort_weight * mean(a^2)`` | 1.0 |
     | ``smoothness`` | ``-smoothness_weight * mean((a - a_prev)^2) / 4`` | 0.05 |
 
-    The attitude term is half linear (it pulls from far away, where a logarithm is
-    nearly flat) and half logarithmic (it keeps pulling to zero error: 0.01 deg still
+    The attitude and gimbal-return terms are half linear (they pull from far away,
+    where a logarithm is nearly flat) and half logarithmic (it keeps pulling to zero error: 0.01 deg still
     costs 3.5% of the weight, against 0.006% in v0). The singularity term falls
     smoothly over all of ``m``: half its weight at ``m = m_s``, a ninth at ``m = 0.8``
     (a v0 agent sees no difference between ``m = 0.5`` and ``m = 0.9``). The rest and
@@ -335,7 +335,9 @@ class CMGSlewV1Env(CMGSlewEnv):
 
     | Keyword | Type | Default | Meaning |
     |---------|------|---------|---------|
+    | ``singularity_weight`` | float | 1.0 | weight of the singularity term |
     | ``singularity_threshold`` | float | 0.1 | ``m_s``: the singularity term is half its weight at ``m = m_s`` |
+    | ``effort_weight`` | float | 1.0 | weight of the effort term (v0: 0.01, which no agent noticed) |
     | ``body_rate_weight`` | float | 0.5 | weight of the rest term |
     | ``body_rate_scale`` | float | 1e-4 | rad/s where the rest term's logarithm turns |
     | ``attitude_scale_deg`` | float | 0.01 | deg where the attitude term's logarithm turns |

@@ -164,6 +164,8 @@ class V1Features(NamedTuple):
     attitude_log: np.ndarray
     rate_log_norm: np.ndarray
     offset_log: np.ndarray
+    offset_norm: np.ndarray
+    """``abs(wrap(sigma - sigma0))`` ``(N,)``, rad."""
 
 
 def v1_features(config: Any, y: np.ndarray, sigma0: np.ndarray) -> V1Features:
@@ -182,7 +184,9 @@ def v1_features(config: Any, y: np.ndarray, sigma0: np.ndarray) -> V1Features:
     offset = wrap_angle(y[:, L.SIGMA] - sigma0)
     off_norm = np.sqrt(np.sum(offset * offset, axis=1))
     off = _log_scale(off_norm, math.radians(config.gimbal_return_scale_deg), 2.0 * math.pi)
-    return V1Features(axis * att[:, None], w_axis * rate[:, None], offset, att, rate, off)
+    return V1Features(
+        axis * att[:, None], w_axis * rate[:, None], offset, att, rate, off, off_norm
+    )
 
 
 def v1_observation(
@@ -226,7 +230,11 @@ def v1_outcome(
         "singularity": -config.singularity_weight
         * config.singularity_threshold
         / (np.maximum(m, 0.0) + config.singularity_threshold),
-        "gimbal_return": -config.gimbal_return_weight * f.offset_log,
+        # half linear, as the attitude term: a log alone is flat far out (agents drifted to
+        # 240 deg, where it no longer pulls)
+        "gimbal_return": -config.gimbal_return_weight
+        * 0.5
+        * (f.offset_norm / (2.0 * math.pi) + f.offset_log),
         "effort": -config.effort_weight * np.mean(action * action, axis=1),
         "smoothness": -config.smoothness_weight * 0.25 * np.mean(da * da, axis=1),
     }

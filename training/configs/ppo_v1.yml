@@ -3,7 +3,8 @@
 #   python -m rl_zoo3.train --gym-packages cmg_gym --env CMGSlew-v1 --algo ppo \
 #     --conf-file training/configs/ppo_v1.yml
 # The v0 PPO settings (ppo.yml: large rollouts, decaying learning rate, target_kl,
-# gamma 0.999 so the end-of-episode hold counts) on the v1 reward.
+# gamma 0.999 so the end-of-episode hold counts) on the v1 reward, on random slews (an
+# agent trained on yaw offsets alone fails random slews: v0 PPO 44%).
 CMGSlew-v1:
   n_timesteps: !!float 2e7
   policy: MlpPolicy
@@ -21,4 +22,4 @@ CMGSlew-v1:
   max_grad_norm: 0.5
   policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), log_std_init=-0.5)"
   env_kwargs:
-    scenario: paper_yaw_offset
+    scenario: random
