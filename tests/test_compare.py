@@ -43,7 +43,7 @@ def test_compare_writes_every_row_and_figure(tmp_path):
         assert 0.0 <= r["min_singularity_measure"] <= (4 / 3) ** 3
         # Each step's reward lies in [-1.61, 0] with the default weights, 400 steps.
         assert -400 * 1.61 <= r["episode_return_mean"] <= 0
-        assert f"| {r['policy']} | {r['scenario']} | {r['episodes']} |" in text
+        assert f"| {r['policy']} | {r['env_id']} | {r['scenario']} | {r['episodes']} |" in text
     # The untrained agent cannot stop the spacecraft on target; the paper's controller can.
     by = {(r["policy"], r["scenario"]): r for r in rows}
     assert by[("untrained", "paper")]["success_rate"] == 0.0
@@ -71,3 +71,31 @@ def test_compare_lists_agents_trained_in_other_reward_settings(tmp_path):
         )  # fmt: skip
     assert result["env_mismatch"] == {"heavy": {"singularity_weight": [1.0, 0.5]}}
     assert "`heavy`: singularity_weight 1.0 (here 0.5)" in (out / "REPORT.md").read_text()
+
+
+def test_seed_spread_groups_seeds_and_reports_the_iqm():
+    from scipy import stats
+
+    from training.compare import seed_spread
+
+    rng = np.random.default_rng(0)
+    per_episode = {}
+    for name in ("ppo_v1_s0", "ppo_v1_s1", "ppo_v1_s2", "lonely_s0", "other"):
+        for scenario in ("paper_yaw_offset", "random"):
+            per_episode[(name, scenario)] = [
+                {
+                    "success": bool(rng.uniform() < 0.8),
+                    "final_error_deg": float(rng.uniform(0, 1)),
+                    "min_singularity_measure": float(rng.uniform(0, 1)),
+                    "final_gimbal_drift_deg": float(rng.uniform(0, 10)),
+                }
+                for _ in range(8)
+            ]
+    out = seed_spread(per_episode, ["ppo_v1_s0", "ppo_v1_s1", "ppo_v1_s2", "lonely_s0", "other"])
+    assert list(out) == ["ppo_v1"]  # one seed alone, or no seed suffix: no spread
+    s = out["ppo_v1"]["random"]["final_error_deg"]
+    scores = np.array(
+        [[e["final_error_deg"] for e in per_episode[(n, "random")]] for n in s["seeds"]]
+    )
+    assert s["n_seeds"] == 3 and s["iqm"] == pytest.approx(stats.trim_mean(scores, 0.25, axis=None))
+    assert s["iqm_ci_low"] <= s["iqm"] <= s["iqm_ci_high"]

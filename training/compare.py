@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import shlex
 import sys
 import time
@@ -44,7 +45,9 @@ from baselines.policies import POLICY_NAMES, make_policy
 from baselines.policy import Policy
 from cmg_gym.config import SlewConfig
 from cmg_gym.io import write_text
-from training.agents import EnvMismatchWarning, load_policy
+from training.agents import EnvMismatchWarning, acting_env, load_policy, trained_env
+from training.stats import aggregate_runs, seed_table
+from training.vec_env import ENV_ID
 
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
 SCENARIOS = ("paper", "paper_yaw_offset", "random")
@@ -79,10 +82,13 @@ def _agent_policy(path: Path, config: SlewConfig, trust: bool, allow_env_mismatc
         )
 
 
-def _row(name: str, kind: str, scenario: str, result: EvaluationResult) -> dict[str, Any]:
+def _row(
+    name: str, kind: str, scenario: str, result: EvaluationResult, env_id: str = ENV_ID
+) -> dict[str, Any]:
     a = result.aggregate
     return {
         "policy": name,
+        "env_id": env_id,
         "kind": kind,
         "scenario": scenario,
         "episodes": a["episodes"],
@@ -109,6 +115,7 @@ def _fmt(value: Any, digits: int = 3) -> str:
 
 TABLE_COLUMNS = (
     ("policy", "policy"),
+    ("env_id", "env"),
     ("scenario", "scenario"),
     ("episodes", "N"),
     ("success_rate", "success"),
@@ -258,13 +265,19 @@ def compare(
     rows: list[dict[str, Any]] = []
     paper: dict[str, EvaluationResult] = {}
     sweep: dict[str, EvaluationResult] = {}
+    per_episode: dict[tuple[str, str], list[dict[str, Any]]] = {}
     # Built for the scenario it acts in: the reference policy tracks the paper's plan
     # on the paper scenarios and plans each episode itself on the others.
     built: dict[tuple[str, str], Policy] = {}
     mismatch: dict[str, dict[str, tuple[Any, Any]]] = {}
+    env_ids: dict[str, str] = {}  # each agent acts in the env id it was trained on
     for path in agent_paths:
+        recorded = trained_env(path)
+        env_id = recorded[0] if recorded is not None else ENV_ID
+        env_ids[names[path]] = env_id
+        base = config if env_id == ENV_ID else acting_env(env_id, {}).config
         for scenario in SCENARIOS:
-            scen_config = dataclasses.replace(config, scenario=scenario)
+            scen_config = dataclasses.replace(base, scenario=scenario)
             policy = _agent_policy(path, scen_config, trust, allow_env_mismatch)
             built[(names[path], scenario)] = policy
         if policy.env_mismatch:
@@ -283,19 +296,23 @@ def compare(
         if key not in built:
             built[key] = make_policy(source, dataclasses.replace(config, scenario=env_scenario))
         policy = built[key]
+        env_id = env_ids.get(name, ENV_ID)
         if scenario == "sweep":
             sweep[name] = evaluate(
                 policy, "paper", len(sweep_opts), seed, options=sweep_opts, progress=False,
-                policy_name=name,
+                policy_name=name, env_id=env_id,
             )  # fmt: skip
             continue
         n = 1 if scenario == "paper" else episodes
         result = evaluate(
-            policy, scenario, n, seed, progress=False, record=scenario == "paper", policy_name=name
-        )
+            policy, scenario, n, seed, progress=False, record=scenario == "paper",
+            policy_name=name, env_id=env_id,
+        )  # fmt: skip
         if scenario == "paper":
             paper[name] = result
-        rows.append(_row(name, kind, scenario, result))
+        else:
+            per_episode[(name, scenario)] = result.episodes
+        rows.append(_row(name, kind, scenario, result, env_id))
 
     agent_names = [names[p] for p in agent_paths]
     traj_png = fig_dir / "compare_paper_trajectories.png"
@@ -304,12 +321,13 @@ def compare(
     _plot_sweep(sweep, sweep_png)
 
     table = markdown_table(rows)
+    seeds = seed_spread(per_episode, [names[p] for p in agent_paths])
     report = out_dir / "REPORT.md"
     command = command if command is not None else shlex.join(["cmg-gym", *sys.argv[1:]])
     text = _report_text(
         rows, sweep, agent_paths, names, table, episodes, seed, command,
         os.path.relpath(traj_png, out_dir), os.path.relpath(sweep_png, out_dir),
-        time.monotonic() - start, mismatch,
+        time.monotonic() - start, mismatch, seeds,
     )  # fmt: skip
     write_text(report, text)
     return {
@@ -326,11 +344,65 @@ def compare(
             name: {k: [_plain(a), _plain(b)] for k, (a, b) in diffs.items()}
             for name, diffs in mismatch.items()
         },
+        "seeds": seeds,
         "report": str(report),
         "figures": [str(traj_png), str(sweep_png)],
         "wall_time_s": time.monotonic() - start,
         "table_text": table,
     }
+
+
+SEED_SUFFIX = re.compile(r"^(?P<base>.+)_s(?P<seed>\d+)$")
+"""Shipped agents named ``<base>_s<seed>`` are seeds of one agent (spread reported)."""
+SEED_METRICS = (
+    ("success", "success rate"),
+    ("final_error_deg", "final error (deg)"),
+    ("min_singularity_measure", "min m"),
+    ("final_gimbal_drift_deg", "gimbal drift (deg)"),
+)
+
+
+def seed_spread(
+    per_episode: dict[tuple[str, str], list[dict[str, Any]]], agents: list[str]
+) -> dict[str, Any]:
+    """Across the seeds of each agent (names ``<base>_s<k>``): per scenario and metric, the
+    interquartile mean over seeds x episodes with its 95% stratified-bootstrap interval
+    (:func:`training.stats.aggregate_runs`, as rliable computes it) and the per-seed means."""
+    groups: dict[str, list[str]] = {}
+    for name in agents:
+        m = SEED_SUFFIX.match(name)
+        if m is not None:
+            groups.setdefault(m.group("base"), []).append(name)
+    out: dict[str, Any] = {}
+    for base, members in sorted(groups.items()):
+        if len(members) < 2:
+            continue
+        for scenario in ("paper_yaw_offset", "random"):
+            for metric, _ in SEED_METRICS:
+                scores = np.array(
+                    [[float(e[metric]) for e in per_episode[(n, scenario)]] for n in members]
+                )
+                stats = aggregate_runs({base: scores})[base]
+                stats["seeds"] = members
+                out.setdefault(base, {}).setdefault(scenario, {})[metric] = stats
+    return out
+
+
+def _seed_section(seeds: dict[str, Any]) -> list[str]:
+    if not seeds:
+        return []
+    lines = [
+        "## Spread across seeds",
+        "",
+        "Interquartile mean over seeds x episodes with its 95% stratified-bootstrap "
+        "confidence interval (`training.stats`, rliable's method), and each seed's mean.",
+        "",
+    ]
+    for scenario in ("paper_yaw_offset", "random"):
+        for metric, label in SEED_METRICS:
+            stats = {base: by[scenario][metric] for base, by in seeds.items()}
+            lines += [f"**{label}, `{scenario}`**", "", seed_table(stats), ""]
+    return lines
 
 
 def _plain(value: Any) -> Any:
@@ -354,6 +426,7 @@ def _report_text(
     sweep_png: str,
     wall: float,
     mismatch: dict[str, dict[str, tuple[Any, Any]]],
+    seeds: dict[str, Any] | None = None,
 ) -> str:
     by = {(r["policy"], r["scenario"]): r for r in rows}
     cfg = SlewConfig()
@@ -433,6 +506,7 @@ def _report_text(
             "",
         ]
     lines += [
+        *_seed_section(seeds or {}),
         "## Figures",
         "",
         f"![paper slew]({traj_png})",
