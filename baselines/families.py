@@ -64,7 +64,9 @@ class Family:
 def _uncertainty(d: float) -> dict[str, Any]:
     if d == 0:
         return {}
-    return {"model_uncertainty": {"inertia": d, "wheel_momentum": d / 4, "pyramid_angle_deg": 10 * d}}
+    return {
+        "model_uncertainty": {"inertia": d, "wheel_momentum": d / 4, "pyramid_angle_deg": 10 * d}
+    }
 
 
 def _sensing(d: float) -> dict[str, Any]:
@@ -81,7 +83,9 @@ def _sensing(d: float) -> dict[str, Any]:
 
 
 def _disturbance(d: float) -> dict[str, Any]:
-    return {} if d == 0 else {"disturbance": {"constant_torque": d, "gravity_gradient_rate": 0.0011}}
+    return (
+        {} if d == 0 else {"disturbance": {"constant_torque": d, "gravity_gradient_rate": 0.0011}}
+    )
 
 
 def _actuator(d: float) -> dict[str, Any]:
@@ -126,24 +130,26 @@ FAMILIES: dict[str, Family] = {
         Family(
             "sensing",
             "attitude bias d deg and noise 0.1 d deg, rate bias 2e-5 d and noise 1e-4 d rad/s "
-            "(1 sigma per axis) in the observation",
+            "(1 sigma per axis) in the observation; a bias is not observable, so it stays in "
+            "the final error: levels stop at the 1 deg tolerance",
             "attitude bias d (deg)",
-            (0.0, 0.25, 0.5, 1.0, 2.0),
+            (0.0, 0.25, 0.5, 0.75, 1.0),
             "paper_yaw_offset",
             _sensing,
             {"max_yaw_offset_deg": 20.0},
-            quick_levels=(0.0, 1.0),
+            quick_levels=(0.0, 0.75),
         ),
         Family(
             "disturbance",
             "a constant body torque of d N m (random direction) plus LEO gravity gradient "
-            "(n = 0.0011 rad/s, random nadir)",
+            "(n = 0.0011 rad/s, random nadir); no momentum dumping, so 5 N m over 200 s "
+            "(1.8 h) approaches what the cluster can store",
             "constant torque d (N m)",
-            (0.0, 1.0, 3.0, 10.0, 30.0),
+            (0.0, 1.0, 2.0, 3.0, 5.0),
             "paper_yaw_offset",
             _disturbance,
             {"max_yaw_offset_deg": 20.0},
-            quick_levels=(0.0, 10.0),
+            quick_levels=(0.0, 3.0),
         ),
         Family(
             "actuator",
@@ -180,13 +186,14 @@ FAMILIES: dict[str, Family] = {
         Family(
             "yaw_offset",
             "the paper's slew from an initial yaw offset of +-d deg (alternating signs) while "
-            "the reference tracks the nominal plan (its domain ends near +-44 deg)",
+            "the reference tracks the nominal plan (its singularity-free domain ends near "
+            "+-44 deg)",
             "initial yaw offset d (deg)",
-            (0.0, 20.0, 40.0, 50.0, 60.0),
+            (0.0, 45.0, 60.0, 90.0, 120.0),
             "paper",
             lambda d: {},
             options=_yaw_options,
-            quick_levels=(0.0, 60.0),
+            quick_levels=(0.0, 90.0),
         ),
     )
 }
@@ -219,15 +226,26 @@ def tuned_kwargs(family: str, level: float) -> dict[str, Any]:
     return dict(TUNED_GAINS.get(family, {}))
 
 
-@functools.cache
 def agile_plan(maneuver_time: float) -> Any:
-    """The paper's slew planned (Eq. 8) for a maneuver time (s); cached."""
+    """The paper's slew planned (Eq. 8) for a maneuver time (s); cached, failures too
+    (``RuntimeError`` when no start finds a feasible maneuver)."""
+    result = _agile_plan(float(maneuver_time))
+    if isinstance(result, RuntimeError):
+        raise result
+    return result
+
+
+@functools.cache
+def _agile_plan(maneuver_time: float) -> Any:
     from baselines.open_loop import optimize, paper_problem, paper_solution
 
     if maneuver_time == 150.0:
         return paper_solution()
-    problem = dataclasses.replace(paper_problem(), duration=float(maneuver_time))
-    return optimize(problem, starts=12, seed=0)
+    problem = dataclasses.replace(paper_problem(), duration=maneuver_time)
+    try:
+        return optimize(problem, starts=12, seed=0)
+    except RuntimeError as exc:
+        return exc
 
 
 CLASSICAL = (
@@ -240,6 +258,7 @@ CLASSICAL = (
     "gradient",
     "sda",
     "gsr_tuned",
+    "pinv_fdi",
 )
 """The classical policies of the benchmark."""
 
@@ -259,4 +278,8 @@ def classical_policy(name: str, family: Family, level: float, env_id: str = "CMG
         if name == "reference_replan":
             return make_policy("reference_replan", config, solution=plan, **kwargs)
         return ReferencePolicy.for_config(config, null_motion=name == "reference", solution=plan)
+    if family.name == "sensing" and name == "reference_replan":
+        # re-plan on tracking errors above what the attitude bias alone explains
+        bias = config.sensing.attitude_bias_deg if config.sensing is not None else 0.0
+        return make_policy(name, config, error_threshold_deg=max(0.5, 2.0 * bias))
     return make_policy(name, config)

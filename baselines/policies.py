@@ -13,6 +13,8 @@ evaluate` and ``cmg-gym evaluate`` take them as they take a trained agent.
 * ``"reference"``, ``"reference_no_null"``: the paper's controller,
   ``baselines.reference.ReferencePolicy`` (open-loop reference tracked by Eq. (18),
   with or without the null motion of Eq. (19));
+* ``"pinv_fdi"``: the ``pinv`` regulator with stuck-gimbal detection and three-CMG
+  steering after it (:class:`FaultTolerantRegulator`);
 * ``"reference_replan"``: the same, re-planning Eq. (8) from the measured state when
   the tracking error or ``m`` crosses a threshold
   (``baselines.reference.ReplanningReferencePolicy``).
@@ -29,9 +31,9 @@ from typing import Any
 
 import numpy as np
 
-from baselines.feedback import tracking_torque
+from baselines.feedback import tracking_torque, wrap_angle
 from baselines.policy import BatchedPolicy, Policy
-from baselines.steering import STEERING_LAWS, SteeringLaw, get_steering_law
+from baselines.steering import STEERING_LAWS, SteeringLaw, get_steering_law, limit_gimbal_rates
 from cmg_gym import physics
 from cmg_gym.config import SlewConfig, decode_observation
 from cmg_gym.params import CMGCluster
@@ -45,6 +47,7 @@ POLICY_NAMES = (
     "reference",
     "reference_no_null",
     "reference_replan",
+    "pinv_fdi",
 )
 """Names accepted by :func:`make_policy` (and ``cmg-gym evaluate --policy``)."""
 
@@ -175,6 +178,64 @@ class RegulatorPolicy(BatchedPolicy):
         return law.gimbal_rates
 
 
+class FaultTolerantRegulator(RegulatorPolicy):
+    """The Eq. (18) regulator with fault detection and isolation of a stuck gimbal.
+
+    Detection from observations alone: a gimbal whose commanded rate was at least
+    ``detect_rate`` (rad/s) over ``detect_steps`` consecutive intervals while its observed
+    angle changed by less than ``detect_angle`` (rad) each time is declared stuck, for the
+    rest of the episode. Isolation: the torque is then steered by the other three CMGs
+    alone, ``sigma_dot_j = C_j^-1 tau`` with ``C_j`` the 3x3 Jacobian without the stuck
+    column (three CMGs have no null space), least squares where ``C_j`` is singular, and
+    the usual rate limit; before any fault, the pseudoinverse (Eq. 9). It needs the
+    previous step's observation, so it keeps one per env (reset by ``episode_start``).
+    """
+
+    def __init__(
+        self,
+        config: SlewConfig,
+        detect_rate: float = 1e-3,
+        detect_angle: float = 1e-5,
+        detect_steps: int = 2,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(config, "pinv", **kwargs)
+        self.name = "pinv_fdi"
+        self.detect_rate, self.detect_angle = float(detect_rate), float(detect_angle)
+        self.detect_steps = int(detect_steps)
+        self._sigma: np.ndarray | None = None
+        self._rates = np.zeros((0, 4))
+        self._count = np.zeros((0, 4), dtype=np.int64)
+        self.stuck = np.zeros((0,), dtype=np.int64)
+        """Per env: the gimbal declared stuck, or -1."""
+
+    def act(self, observation: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
+        tau, obs = self.torque(observation)
+        sigma = obs["gimbal_angles"]
+        n = sigma.shape[0]
+        if self._sigma is None or self._sigma.shape[0] != n:
+            self._sigma, self._rates = sigma.copy(), np.zeros((n, 4))
+            self._count, self.stuck = np.zeros((n, 4), dtype=np.int64), np.full(n, -1)
+        fresh = episode_start | (obs["time"] <= 0.0)
+        moved = np.abs(wrap_angle(sigma - self._sigma))
+        suspicious = (np.abs(self._rates) >= self.detect_rate) & (moved < self.detect_angle)
+        self._count = np.where(suspicious, self._count + 1, 0)
+        self._count[fresh] = 0
+        self.stuck[fresh] = -1
+        newly = (self.stuck < 0) & (self._count >= self.detect_steps).any(axis=1)
+        self.stuck[newly] = np.argmax(self._count[newly] >= self.detect_steps, axis=1)
+        c = physics.cmg_jacobian(sigma, self.config.cluster)
+        rates = self.law(sigma, tau, self.config.cluster, time=obs["time"]).gimbal_rates
+        for i in np.flatnonzero(self.stuck >= 0):
+            j = self.stuck[i]
+            keep = [k for k in range(4) if k != j]
+            r = np.zeros(4)
+            r[keep] = np.linalg.lstsq(c[i][:, keep], tau[i], rcond=None)[0]
+            rates[i] = limit_gimbal_rates(r, self.max_gimbal_rate)
+        self._sigma, self._rates = sigma.copy(), rates.copy()
+        return rates
+
+
 class ConstantTorquePolicy(BatchedPolicy):
     """Open loop: hold one CMG momentum-rate command ``torque`` (N m, body axes) and steer
     it with a law; the env form of :func:`baselines.steering.constant_torque_run`.
@@ -225,6 +286,8 @@ def make_policy(name: str, config: SlewConfig, **kwargs: Any) -> Policy:
         raise ValueError(f"config: expected a SlewConfig, got {type(config).__name__}")
     if name in STEERING_LAWS:
         return RegulatorPolicy(config, name, **kwargs)
+    if name == "pinv_fdi":
+        return FaultTolerantRegulator(config, **kwargs)
     # Lazily: the reference controller runs the paper's open-loop optimization.
     from baselines.reference import ReferencePolicy, ReplanningReferencePolicy
 
