@@ -38,6 +38,18 @@ OBS_SIZE = OBS_V1.size + 13
 """The v1 observation, then ``n_hat`` (4), ``dm/ds`` along it (1), ``p / max_rate`` (4),
 ``tau / (h max_rate)`` (3), the previous null action (1)."""
 
+STEERING_REWARD = {
+    "attitude_weight": 0.0,
+    "body_rate_weight": 0.0,
+    "singularity_threshold": 0.5,
+    "effort_weight": 0.1,
+}
+"""CMGSteering-v0's defaults of the v1 reward arguments: the agent cannot move the
+attitude or the body rate (the law does), so those terms are off (with them on, an agent
+learned nothing in 10 M steps: they drown what its null motion changes); the singularity
+term is half its weight at ``m = 0.5`` (the margin a steering law is judged by), and the
+effort term is lighter (the law's own rates are in it). Any of them can be set."""
+
 GRADIENT_BOUND = 8.0
 """Bound of the observed directional derivative of ``m`` (its size stays below ~4)."""
 
@@ -171,10 +183,17 @@ class CMGSteeringEnv(gym.Env):
     | 41-43 | ``tau / (h max_gimbal_rate)``, the commanded torque | -4 | 4 |
     | 44 | the previous action | -1 | 1 |
 
-    ## Rewards, Starting State, Episode End
+    ## Rewards
 
-    As ``CMGSlew-v1`` (the agent moves ``m``, the gimbal offset and the effort terms;
-    the attitude terms follow the law). Default scenario ``"random"``.
+    ``CMGSlew-v1``'s terms with other defaults (:data:`STEERING_REWARD`): the agent moves
+    ``m``, the gimbal offset and the effort, not the attitude or the body rate (the
+    law does), so ``attitude_weight`` and ``body_rate_weight`` are 0; the singularity
+    term ``-singularity_weight * m_s / (m + m_s)`` has ``m_s = 0.5``; ``effort_weight``
+    is 0.1. ``info["reward_terms"]`` holds every term.
+
+    ## Starting State, Episode End
+
+    As ``CMGSlew-v1``; default scenario ``"random"``; success by v1's rule.
 
     ## Arguments
 
@@ -194,7 +213,7 @@ class CMGSteeringEnv(gym.Env):
     metadata = {"render_modes": [], "render_fps": 20}
 
     def __init__(self, scenario: str = "random", max_null_rate: float = 0.5, **kwargs: Any):
-        self.inner = CMGSlewV1Env(scenario=scenario, **kwargs)
+        self.inner = CMGSlewV1Env(scenario=scenario, **{**STEERING_REWARD, **kwargs})
         self.config = self.inner.config
         self.law = SteeringLaw(self.config, _max_null_rate(max_null_rate))
         low, high = _bounds(self.config)
@@ -265,7 +284,10 @@ class CMGSteeringVectorEnv(VectorEnv):
         **kwargs: Any,
     ) -> None:
         self.inner = CMGSlewV1VectorEnv(
-            num_envs=num_envs, scenario=scenario, autoreset_mode=autoreset_mode, **kwargs
+            num_envs=num_envs,
+            scenario=scenario,
+            autoreset_mode=autoreset_mode,
+            **{**STEERING_REWARD, **kwargs},
         )
         self.metadata = {**self.metadata, "autoreset_mode": self.inner.metadata["autoreset_mode"]}
         self.config = self.inner.config
