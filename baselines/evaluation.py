@@ -40,12 +40,12 @@ from tqdm.auto import tqdm
 from baselines.feedback import wrap_angle
 from baselines.policy import Policy
 from cmg_gym import physics
-from cmg_gym.config import RESET_OPTION_KEYS, SlewConfig, SlewConfigV1
+from cmg_gym.config import RESET_OPTION_KEYS, SlewConfigV1
 from cmg_gym.params import Maneuver
 
-ENV_KWARGS = frozenset(f.name for f in fields(SlewConfigV1)) - {"scenario"} | {"max_null_rate"}
+ENV_KWARGS = frozenset(f.name for f in fields(SlewConfigV1)) - {"scenario"} | {"max_null_rate", "return_gain"}
 """Keyword arguments that ``env_kwargs`` may set: CMGSlew-v1's (v0's and v1's reward
-arguments; an env refuses those it does not take) and CMGSteering-v0's ``max_null_rate``."""
+arguments; an env refuses those it does not take) and CMGSteering-v0's ``max_null_rate`` and ``return_gain``."""
 
 MIN_MEASURE_TARGET = 0.1
 """The trained agents' target beside success (``info["is_success"]``): the paper's slew

@@ -69,19 +69,23 @@ class SteeringCommand(NamedTuple):
     """Largest such ``s``."""
     measure_slope: np.ndarray
     """``grad m . n_hat``: how fast ``m`` changes per unit of ``s`` (1/rad)."""
+    base: np.ndarray
+    """The Eq. (19) return null motion (rad/s) the agent's action is added to."""
 
 
 class SteeringLaw:
     """The torque law and the null-motion geometry of the steering task (batched)."""
 
-    def __init__(self, config: SlewConfigV1, max_null_rate: float) -> None:
+    def __init__(self, config: SlewConfigV1, max_null_rate: float, return_gain: float) -> None:
         self.config = config
         self.regulator = RegulatorPolicy(config, "pinv")
         self.max_rate = config.cluster.max_gimbal_rate
         self.max_null_rate = max_null_rate
+        self.return_gain = return_gain
 
     def command(self, observation: np.ndarray) -> SteeringCommand:
-        """The law's command at observed states ``(N, 32)``."""
+        """The law's command at observed states ``(N, 32)`` (v1 observations: the gimbal
+        offset from the episode's start is in them)."""
         tau, obs = self.regulator.torque(observation)
         sigma = obs["gimbal_angles"]
         cluster = self.config.cluster
@@ -100,16 +104,20 @@ class SteeringLaw:
             b = (self.max_rate - p) / n_hat
         lo = np.where(n_hat > 0, a, np.where(n_hat < 0, b, -np.inf)).max(axis=-1)
         hi = np.where(n_hat > 0, b, np.where(n_hat < 0, a, np.inf)).min(axis=-1)
-        lo = np.minimum(np.maximum(lo, -self.max_null_rate), 0.0)
-        hi = np.maximum(np.minimum(hi, self.max_null_rate), 0.0)
+        lo = np.minimum(lo, 0.0)
+        hi = np.maximum(hi, 0.0)
         grad = physics.singularity_gradient(sigma, cluster.pyramid_angle)
         slope = np.sum(grad * n_hat, axis=-1)
-        return SteeringCommand(tau, p, n_hat, lo, hi, slope)
+        # Eq. (19) with sigma_R = the episode's initial gimbal angles: the null motion that
+        # brings the gimbals home, a = -k2 n_hat^T (sigma - sigma_0); the agent adds to it
+        offset = np.asarray(observation, dtype=np.float64)[:, OBS_V1.gimbal_offset] * np.pi
+        base = -self.return_gain * np.sum(n_hat * offset, axis=-1)
+        return SteeringCommand(tau, p, n_hat, lo, hi, slope, base)
 
     def rates(self, command: SteeringCommand, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(gimbal rates (N, 4), applied s (N,))`` for agent actions ``(N, 1)`` in [-1, 1]."""
-        s = np.clip(np.asarray(action, dtype=np.float64)[:, 0], -1.0, 1.0) * self.max_null_rate
-        s = np.clip(s, command.lower, command.upper)
+        a = np.clip(np.asarray(action, dtype=np.float64)[:, 0], -1.0, 1.0)
+        s = np.clip(command.base + a * self.max_null_rate, command.lower, command.upper)
         return command.rates + s[:, None] * command.null_vector, s
 
     def observation(
@@ -142,6 +150,13 @@ def _max_null_rate(value: object) -> float:
     return v
 
 
+def _gain(value: object) -> float:
+    v = real_number(value, "return_gain")
+    if v < 0:
+        raise ValueError(f"return_gain: must be >= 0 (1/s), got {value!r}")
+    return v
+
+
 def _extra_info(
     info: dict[str, Any], command: SteeringCommand, s: np.ndarray, single: bool
 ) -> None:
@@ -168,7 +183,8 @@ class CMGSteeringEnv(gym.Env):
 
     ## Action Space
 
-    ``Box(-1, 1, (1,), float32)``: the null-motion amount, in units of ``max_null_rate``.
+    ``Box(-1, 1, (1,), float32)``: the null-motion amount added to Eq. (19)'s, in units of
+    ``max_null_rate``.
 
     ## Observation Space
 
@@ -197,8 +213,11 @@ class CMGSteeringEnv(gym.Env):
 
     ## Arguments
 
-    Those of ``CMGSlew-v1`` (default ``scenario="random"``) and ``max_null_rate``
-    (float, default 0.5 rad/s: the null rate of an action of 1).
+    Those of ``CMGSlew-v1`` (default ``scenario="random"``), ``max_null_rate`` (float,
+    default 0.5 rad/s: the null rate of an action of 1) and ``return_gain`` (float,
+    default 0.2 1/s; the paper's ``k2`` is 0.5, which on one random slew in 50 pulled the
+    gimbals through a singular state and left them 209 deg from home; 0 turns the Eq. 19
+    part off).
 
     ## Vectorized environment
 
@@ -212,10 +231,16 @@ class CMGSteeringEnv(gym.Env):
 
     metadata = {"render_modes": [], "render_fps": 20}
 
-    def __init__(self, scenario: str = "random", max_null_rate: float = 0.5, **kwargs: Any):
+    def __init__(
+        self,
+        scenario: str = "random",
+        max_null_rate: float = 0.5,
+        return_gain: float = 0.2,
+        **kwargs: Any,
+    ):
         self.inner = CMGSlewV1Env(scenario=scenario, **{**STEERING_REWARD, **kwargs})
         self.config = self.inner.config
-        self.law = SteeringLaw(self.config, _max_null_rate(max_null_rate))
+        self.law = SteeringLaw(self.config, _max_null_rate(max_null_rate), _gain(return_gain))
         low, high = _bounds(self.config)
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
@@ -280,6 +305,7 @@ class CMGSteeringVectorEnv(VectorEnv):
         num_envs: int = 1,
         scenario: str = "random",
         max_null_rate: float = 0.5,
+        return_gain: float = 0.2,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         **kwargs: Any,
     ) -> None:
@@ -292,7 +318,7 @@ class CMGSteeringVectorEnv(VectorEnv):
         self.metadata = {**self.metadata, "autoreset_mode": self.inner.metadata["autoreset_mode"]}
         self.config = self.inner.config
         self.num_envs = self.inner.num_envs
-        self.law = SteeringLaw(self.config, _max_null_rate(max_null_rate))
+        self.law = SteeringLaw(self.config, _max_null_rate(max_null_rate), _gain(return_gain))
         low, high = _bounds(self.config)
         self.single_observation_space = spaces.Box(low, high, dtype=np.float32)
         self.single_action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
