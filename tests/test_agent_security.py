@@ -117,17 +117,21 @@ def test_residual_agent_adds_its_base_policy(tmp_path):
 def test_shipped_agents_are_safe_and_match_their_manifest():
     agents = shipped_agents()
     names = {p.name for p in agents}
-    assert names == {"ppo", "ppo_gamma995", "sac", "sac_residual", "sac_s1", "td3"}
+    v0 = {"ppo", "ppo_gamma995", "sac", "sac_residual", "sac_s1", "td3"}
+    assert v0 <= names and "ppo_v1_s0" in names
     listed = json.loads((PRETRAINED_DIR / "MANIFEST.json").read_text())["files"]
+    obs_size = {"CMGSlew-v0": 18, "CMGSlew-v1": 32, "CMGSteering-v0": 45}
     for path in agents:
         assert verify_manifest(path)
         assert not list(path.glob("*.zip")) and not list(path.glob("*.pkl")), path
         assert {f"{path.name}/agent.json", f"{path.name}/policy.safetensors"} <= set(listed)
         meta, _, norm = load_agent(path)
-        assert meta.env_id == ENV_ID and meta.env_kwargs["scenario"] == "paper_yaw_offset"
-        assert norm is not None and norm.mean.shape == (18,)
+        if path.name in v0:
+            assert meta.env_id == ENV_ID and meta.env_kwargs["scenario"] == "paper_yaw_offset"
+        assert norm is not None and norm.mean.shape == (obs_size[meta.env_id],)
         summary = json.loads((path / "summary.json").read_text())
-        assert summary["env_id"] == ENV_ID == json.loads((path / "run.json").read_text())["env_id"]
+        run = json.loads((path / "run.json").read_text())
+        assert summary["env_id"] == meta.env_id == run["env_id"]
 
 
 # -- nothing runs on a default load path ----------------------------------------------------
