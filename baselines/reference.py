@@ -44,6 +44,7 @@ from baselines.policy import BatchedPolicy
 from baselines.steering import limit_gimbal_rates, pseudoinverse_rates
 from cmg_gym import physics
 from cmg_gym.config import SlewConfig, decode_observation
+from cmg_gym.layout import OBS
 from cmg_gym.params import CMGCluster, Spacecraft
 
 _MOMENTUM_RESOLUTION = 1e-5
@@ -86,6 +87,10 @@ def reference_trajectory(
     if frame is not None:
         q = physics.quaternion_multiply(physics.quaternion_conjugate(frame), q)
     return Reference(q, omega, sigma, acc)
+
+
+# Columns of a reference row (one plan sampled at a time): [q, omega, sigma, omega_dot].
+REF_Q, REF_OMEGA, REF_SIGMA, REF_OMEGA_DOT = slice(0, 4), slice(4, 7), slice(7, 11), slice(11, 14)
 
 
 class _Table:
@@ -300,14 +305,14 @@ class ReferencePolicy(BatchedPolicy):
         """Before acting: plan every env that starts an episode (when planning each)."""
         if self._fixed is None:
             d = decode_observation(observation)
-            self._episode_tables(d, episode_start | (observation[:, 16] <= 0.0))
+            self._episode_tables(d, episode_start | (observation[:, OBS.time] <= 0.0))
 
     def act(self, observation: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
-        t = observation[:, 16]
+        t = observation[:, OBS.time]
         self._update_references(observation, episode_start)
-        q = physics.quaternion_conjugate(observation[:, 0:4])
-        omega = observation[:, 4:7]
-        sigma = np.arctan2(observation[:, 7:11], observation[:, 11:15])
+        q = physics.quaternion_conjugate(observation[:, OBS.error_quaternion])
+        omega = observation[:, OBS.omega]
+        sigma = np.arctan2(observation[:, OBS.sin_sigma], observation[:, OBS.cos_sigma])
         n = t.shape[0]
         if self.hold_midpoint:
             # The env holds the rates over dt: evaluate the law at the state predicted for
@@ -319,17 +324,17 @@ class ReferencePolicy(BatchedPolicy):
             w_quat = np.concatenate([np.zeros((n, 1)), omega], axis=-1)
             q = q + (0.5 * half) * quaternion_product(q, w_quat)
             q /= np.linalg.norm(q, axis=-1, keepdims=True)
-            omega = omega + ref[:, 4:7] - ref0[:, 4:7]
-            sigma = sigma + ref[:, 7:11] - ref0[:, 7:11]
+            omega = omega + ref[:, REF_OMEGA] - ref0[:, REF_OMEGA]
+            sigma = sigma + ref[:, REF_SIGMA] - ref0[:, REF_SIGMA]
         else:
             ref = self._reference(t)
         h, c = self._cluster(sigma)
         tau = tracking_torque(
-            q, omega, h, ref[:, 0:4], ref[:, 4:7], ref[:, 11:14], self.spacecraft.inertia,
+            q, omega, h, ref[:, REF_Q], ref[:, REF_OMEGA], ref[:, REF_OMEGA_DOT], self.spacecraft.inertia,
             self.k, self.k1,
         )  # fmt: skip
         if self.null_motion:
-            rates = null_motion_rates(c, tau, sigma, ref[:, 7:11], self.k2)
+            rates = null_motion_rates(c, tau, sigma, ref[:, REF_SIGMA], self.k2)
         else:
             # Eq. (9)
             rates = pseudoinverse_rates(c, tau)
@@ -471,8 +476,8 @@ class ReplanningReferencePolicy(ReferencePolicy):
             self._episode_momentum[i] = self._implied_momentum(
                 q0 / np.linalg.norm(q0), d["omega"][i], d["gimbal_angles"][i]
             )
-        q = physics.quaternion_conjugate(observation[:, 0:4])
-        error = np.degrees(physics.attitude_error_angle(q, self._reference(t)[:, 0:4]))
+        q = physics.quaternion_conjugate(observation[:, OBS.error_quaternion])
+        error = np.degrees(physics.attitude_error_angle(q, self._reference(t)[:, REF_Q]))
         since = t - self._last_replan
         reason = np.where(error > self.error_threshold_deg, "error", "")
         if self.measure_threshold is not None:
@@ -507,7 +512,7 @@ class ReplanningReferencePolicy(ReferencePolicy):
             sigma_end = plan.gimbal_angles(plan.final_time)
             warm = plan.coefficients if plan.problem.degree == 4 else None
         else:
-            end, sigma_end, warm = t, current.row[7:11], None
+            end, sigma_end, warm = t, current.row[REF_SIGMA], None
         problem = OpenLoopProblem(
             initial_attitude=q0,
             target_attitude=np.array([1.0, 0.0, 0.0, 0.0]),

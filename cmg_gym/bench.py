@@ -79,12 +79,12 @@ def _thread_info() -> dict[str, Any]:
         layer = numba.threading_layer()
     except ValueError:  # no parallel kernel has run yet
         layer = None
-    from cmg_gym.kernel import _PARALLEL_MIN_BATCH
+    from cmg_gym.kernel import PARALLEL_MIN_BATCH
 
     return {
         "numba_threads": numba.get_num_threads(),
         "threading_layer": layer,
-        "threaded_from_num_envs": _PARALLEL_MIN_BATCH,
+        "threaded_from_num_envs": PARALLEL_MIN_BATCH,
     }
 
 

@@ -66,7 +66,7 @@ from cmg_gym.layout import (
     STATE_SIZE,
 )
 
-_PARALLEL_MIN_BATCH = 256
+PARALLEL_MIN_BATCH = 256
 """From this batch size the kernel may thread over blocks (see :class:`_VariantChooser`).
 Threads start to pay near 128 envs on 2 cores; below 256 the gain is not worth timing."""
 
@@ -555,7 +555,7 @@ class _VariantChooser:
         self.last[key] = threaded
 
     def run(self, n: int, args: tuple) -> int:
-        if n < _PARALLEL_MIN_BATCH or numba.get_num_threads() == 1:
+        if n < PARALLEL_MIN_BATCH or numba.get_num_threads() == 1:
             return _step_serial(*args)
         key = (n.bit_length(), args[5])
         threaded, probe = self.choose(key)
