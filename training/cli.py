@@ -128,7 +128,12 @@ def register_compare(subparsers: Any) -> None:
 
 
 def _run_compare(args: argparse.Namespace) -> int:
+    import torch
+
     from training.compare import compare
+
+    # one thread: with another job on the other core, torch's default two ran agents 30x slower
+    torch.set_num_threads(1)
 
     if args.episodes < 1:
         raise ValueError(f"--episodes: must be >= 1, got {args.episodes}")
