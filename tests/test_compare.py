@@ -99,3 +99,7 @@ def test_seed_spread_groups_seeds_and_reports_the_iqm():
     )
     assert s["n_seeds"] == 3 and s["iqm"] == pytest.approx(stats.trim_mean(scores, 0.25, axis=None))
     assert s["iqm_ci_low"] <= s["iqm"] <= s["iqm_ci_high"]
+    rates = out["ppo_v1"]["random"]["success_rate"]
+    assert rates["ppo_v1_s1"] == np.mean(
+        [e["success"] for e in per_episode[("ppo_v1_s1", "random")]]
+    )

@@ -355,7 +355,6 @@ def compare(
 SEED_SUFFIX = re.compile(r"^(?P<base>.+)_s(?P<seed>\d+)$")
 """Shipped agents named ``<base>_s<seed>`` are seeds of one agent (spread reported)."""
 SEED_METRICS = (
-    ("success", "success rate"),
     ("final_error_deg", "final error (deg)"),
     ("min_singularity_measure", "min m"),
     ("final_gimbal_drift_deg", "gimbal drift (deg)"),
@@ -378,6 +377,11 @@ def seed_spread(
         if len(members) < 2:
             continue
         for scenario in ("paper_yaw_offset", "random"):
+            # success is 0/1 per episode, where an IQM trims to 0 or 1: its per-seed rates
+            out.setdefault(base, {}).setdefault(scenario, {})["success_rate"] = {
+                n: float(np.mean([e["success"] for e in per_episode[(n, scenario)]]))
+                for n in members
+            }
             for metric, _ in SEED_METRICS:
                 scores = np.array(
                     [[float(e[metric]) for e in per_episode[(n, scenario)]] for n in members]
@@ -399,6 +403,12 @@ def _seed_section(seeds: dict[str, Any]) -> list[str]:
         "",
     ]
     for scenario in ("paper_yaw_offset", "random"):
+        rates = "; ".join(
+            f"`{base}` "
+            + ", ".join(f"{100 * v:.0f}%" for v in by[scenario]["success_rate"].values())
+            for base, by in seeds.items()
+        )
+        lines += [f"**success rate per seed, `{scenario}`**: {rates}", ""]
         for metric, label in SEED_METRICS:
             stats = {base: by[scenario][metric] for base, by in seeds.items()}
             lines += [f"**{label}, `{scenario}`**", "", seed_table(stats), ""]
