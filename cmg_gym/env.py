@@ -1,4 +1,7 @@
-"""``CMGSlew-v0``: rest-to-rest slews of a rigid spacecraft with a 4-CMG pyramid."""
+"""``CMGSlew-v0`` and ``CMGSlew-v1``: rest-to-rest slews of a rigid spacecraft with a 4-CMG
+pyramid, as single Gymnasium envs. The classes own the specifications (their docstrings)
+and Gymnasium's bookkeeping (seeding, spaces, rendering); a step is
+:class:`cmg_gym.core.SlewBatch`'s, with one env."""
 
 from __future__ import annotations
 

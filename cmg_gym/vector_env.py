@@ -1,4 +1,6 @@
-"""``CMGSlewVectorEnv``: the native batched twin of ``CMGSlew-v0``.
+"""``CMGSlewVectorEnv`` and ``CMGSlewV1VectorEnv``: the native batched twins of
+``CMGSlew-v0`` and ``CMGSlew-v1`` (Gymnasium's vector bookkeeping: seeds per sub-env,
+autoreset modes; a step is :class:`cmg_gym.core.SlewBatch`'s).
 
 All sub-envs advance in one compiled SIMD call of :func:`cmg_gym.kernel.step` (the
 same kernel as the single env; from 256 envs it threads over the batch when that
