@@ -77,3 +77,19 @@ def write_json(path: str | os.PathLike[str], data: Any) -> Path:
     """Write ``data`` as indented JSON atomically (see :func:`jsonable`); returns the path."""
     text = json.dumps(jsonable(data), indent=2, allow_nan=False) + "\n"
     return write_text(path, text)
+
+
+def read_json_object(path: str | os.PathLike[str], what: str) -> dict[str, Any]:
+    """A JSON file holding an object, as a dict; ``ValueError`` naming the file (prefixed
+    by ``what``, e.g. ``"policy"``) if it is not valid JSON or not an object.
+    ``FileNotFoundError`` if it is missing."""
+    p = Path(path)
+    try:
+        value = json.loads(p.read_bytes())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{what}: {p} not found") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{what}: {p} is not valid JSON: {exc}") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"{what}: {p} must hold a JSON object, got {type(value).__name__}")
+    return value

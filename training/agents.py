@@ -41,6 +41,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 import cmg_gym  # noqa: F401  (registers the env ids)
 from baselines.policy import Policy
+from cmg_gym.io import read_json_object
 from training.agent_format import (
     AGENT_FILE,
     ALGOS,
@@ -192,15 +193,7 @@ class SB3Policy:
 
 def read_run_json(path: Path) -> dict[str, Any]:
     """``run.json`` as a dict (``{}`` if absent); ``ValueError`` naming it otherwise."""
-    if not path.is_file():
-        return {}
-    try:
-        run = json.loads(path.read_bytes())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"policy: {path} is not valid JSON: {exc}") from None
-    if not isinstance(run, dict):
-        raise ValueError(f"policy: {path} must hold a JSON object, got {type(run).__name__}")
-    return run
+    return read_json_object(path, "policy") if path.is_file() else {}
 
 
 def _sb3_files(path: Path) -> tuple[Path, Path | None, Path]:

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import ast
 import copy
-import json
 import math
 import os
 import re
@@ -54,7 +53,7 @@ from stable_baselines3.common.vec_env import (
 )
 
 from baselines.evaluation import MIN_MEASURE_TARGET, EvaluationResult, evaluate
-from cmg_gym.io import atomic_write, write_json
+from cmg_gym.io import atomic_write, read_json_object, write_json
 from training.agent_format import ACTIVATIONS, ALGOS, model_exporter
 from training.agents import acting_env, cmg_env_ids, load_policy, trained_env
 from training.residual import DEFAULT_SCALE, ResidualVecEnv, ResidualWrapper, check_scale
@@ -437,13 +436,7 @@ def paper_slew_check(agent_dir: str | Path) -> dict[str, Any]:
 def _read_run(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise FileNotFoundError(f"--resume: {path} not found (not a run?)")
-    try:
-        run = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"--resume: {path} is not valid JSON: {exc}") from None
-    if not isinstance(run, dict):
-        raise ValueError(f"--resume: {path} must hold a JSON object")
-    return run
+    return read_json_object(path, "--resume")
 
 
 def _restore(
