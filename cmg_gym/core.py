@@ -94,16 +94,25 @@ class SlewBatch:
             return self._step_single_v0(actions)
         steps = self.steps + 1
         np.multiply(steps, cfg.dt, out=self._time)
-        applied = actions if task is None else task.actuate(actions, steps)
-        x_new, y, obs = K.step(
-            self.x,
-            applied,
-            self.q_target,
-            self._time,
-            model=self._model if task is None else task.model(),
-            torque=None if task is None else task.torque(self.x),
-            out=self._x_spare,
-        )
+        if task is None:
+            # this batch's own arrays (shapes fixed at construction), the actions checked
+            # by the shell: the kernel's argument checks can be skipped
+            applied = actions
+            x_new, y, obs = K.step_checked(
+                self.x, actions, self.q_target, self._time, self._model, NO_TORQUE,
+                self._x_spare,
+            )  # fmt: skip
+        else:
+            applied = task.actuate(actions, steps)
+            x_new, y, obs = K.step(
+                self.x,
+                applied,
+                self.q_target,
+                self._time,
+                model=task.model(),
+                torque=task.torque(self.x),
+                out=self._x_spare,
+            )
         y_seen = y
         if task is not None:
             task.commit(applied)

@@ -160,13 +160,15 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
         mode = self.metadata["autoreset_mode"]
         # NEXT_STEP: envs that ended last step start anew and ignore this action.
         restart = self._autoreset if mode == AutoresetMode.NEXT_STEP else None
+        if restart is not None and not restart.any():
+            restart = None
         out = batch.step(a, hold=restart)
         rewards = out.reward.copy()
         terminated, truncated = np.array(out.terminated), np.array(out.truncated)
         done = terminated | truncated
         obs = batch.obs
         infos = batch.info(reward_terms=out.reward_terms, done=done)
-        if restart is not None and restart.any():
+        if restart is not None:
             idx = np.flatnonzero(restart)
             self._reset_envs(idx)
             for key, val in batch.info(idx).items():
