@@ -77,15 +77,14 @@ METRICS = (
 
 _OVER_BUDGET = (
     " (measured on the 2-core machine under the load of two trainings); with it the default "
-    "run would take about 29 min instead of 10; `--policy reference_replan` runs it on every "
-    "family"
+    "run would not fit its 10 min budget; `--policy reference_replan` runs it on every family"
 )
 DEFAULT_EXCLUSIONS: dict[str, dict[str, str]] = {
     "reference_replan": {
-        "sensing": "the measured attitude bias trips its 0.5 deg error trigger from the first "
-        "step, so every episode re-plans the whole maneuver (about 4 s of SLSQP each) and again "
-        "while the bias persists: a level of 20 episodes took 74 s at 0.25 deg, 210 s at 1 deg "
-        "and about 900 s at 2 deg (181 s for 4 episodes)" + _OVER_BUDGET,
+        "sensing": "the measured attitude bias trips its error trigger from the first step, so "
+        "every episode re-plans the whole maneuver (about 4 s of SLSQP each) and again while "
+        "the bias persists: a level of 20 episodes took 74 s at 0.25 deg and 210 s at 1 deg"
+        + _OVER_BUDGET,
         "fault": "with a gimbal stuck the plan cannot be followed: it re-plans every 10-15 s "
         "to the end of every episode (12-13 times at a 75 s lead), 20-120 s per level"
         + _OVER_BUDGET,
