@@ -184,9 +184,7 @@ def v1_features(config: Any, y: np.ndarray, sigma0: np.ndarray) -> V1Features:
     offset = wrap_angle(y[:, L.SIGMA] - sigma0)
     off_norm = np.sqrt(np.sum(offset * offset, axis=1))
     off = _log_scale(off_norm, math.radians(config.gimbal_return_scale_deg), 2.0 * math.pi)
-    return V1Features(
-        axis * att[:, None], w_axis * rate[:, None], offset, att, rate, off, off_norm
-    )
+    return V1Features(axis * att[:, None], w_axis * rate[:, None], offset, att, rate, off, off_norm)
 
 
 def v1_observation(

@@ -84,9 +84,11 @@ def main(argv: list[str] | None = None) -> None:
     print("  batching              agent network + law = total   reference_replan   ratio")
     for label, batch in (("all episodes at once", n), ("one episode at a time", 1)):
         net, law_s, ref_s = run(batch)
-        print(f"  {label:22s} {1e3 * net / n:8.2f} + {1e3 * law_s / n:6.2f} = "
-              f"{1e3 * (net + law_s) / n:7.2f}   {1e3 * ref_s / n:12.1f}   "
-              f"{ref_s / (net + law_s):6.1f}x   (target >= 100x)")
+        print(
+            f"  {label:22s} {1e3 * net / n:8.2f} + {1e3 * law_s / n:6.2f} = "
+            f"{1e3 * (net + law_s) / n:7.2f}   {1e3 * ref_s / n:12.1f}   "
+            f"{ref_s / (net + law_s):6.1f}x   (target >= 100x)"
+        )
 
 
 if __name__ == "__main__":

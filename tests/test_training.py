@@ -387,3 +387,52 @@ def test_resume_after_sigkill_restores_the_checkpoint(tmp_path, monkeypatch, cap
             assert (out / "checkpoints" / name).read_bytes() == content
     assert ALGOS[algo].load(out / "model.zip", device="cpu").num_timesteps == target
     assert len(list(out.glob("checkpoints/model_replay_buffer_*"))) == (algo == "sac")
+
+
+def test_init_from_starts_with_the_agents_weights_and_statistics(ppo_run, tmp_path):
+    # learning rate 0: whatever the run does, its weights stay what it started from
+    out = tmp_path / "ft"
+    config = _config(tmp_path, "ppo", n_timesteps=256, learning_rate=0.0)
+    train("ppo", config=config, out=out, init_from=ppo_run, eval_episodes=2, progress=False,
+          command="t")  # fmt: skip
+    from safetensors.numpy import load_file
+
+    ours, theirs = load_file(out / "policy.safetensors"), load_file(ppo_run / "policy.safetensors")
+    assert sorted(ours) == sorted(theirs)
+    for key in theirs:
+        np.testing.assert_array_equal(ours[key], theirs[key])
+    norm = json.loads((out / "normalization.json").read_text())
+    source = json.loads((ppo_run / "normalization.json").read_text())
+    # the statistics go on from the agent's (its count plus this run's samples)
+    assert norm["count"] > source["count"]
+    assert np.allclose(norm["mean"], source["mean"], atol=0.5)
+    record = json.loads((out / "run.json").read_text())["init_from"]
+    assert record["path"] == str(ppo_run) and record["num_timesteps"] > 0
+    assert len(record["policy_sha256"]) == 64
+    # with the default learning rate the weights move
+    out2 = tmp_path / "ft2"
+    train("ppo", config=_config(tmp_path, "ppo", n_timesteps=256), out=out2, init_from=ppo_run,
+          eval_episodes=2, progress=False, command="t")  # fmt: skip
+    moved = load_file(out2 / "policy.safetensors")
+    assert any(not np.array_equal(moved[k], theirs[k]) for k in theirs)
+
+
+def test_init_from_mismatches_are_refused_before_any_run_directory(ppo_run, tmp_path):
+    cases = [
+        ("sac", {}, "is a ppo agent"),
+        ("ppo", {"policy_kwargs": "dict(net_arch=[8])"}, "network does not match"),
+        ("ppo", {"normalize": "dict(norm_obs=False)"}, "observation normalization"),
+    ]
+    for i, (algo, extra, message) in enumerate(cases):
+        (tmp_path / f"c{i}").mkdir()
+        kwargs = dict(algo=algo, config=_config(tmp_path / f"c{i}", algo, **extra))
+        out = tmp_path / f"bad{i}"
+        with pytest.raises(ValueError, match=message):
+            train(out=out, init_from=ppo_run, progress=False, command="t", **kwargs)
+        assert not out.exists()
+    with pytest.raises(ValueError, match="has no agent.json"):
+        train("ppo", config=_config(tmp_path, "ppo"), out=tmp_path / "x", init_from=tmp_path,
+              progress=False, command="t")  # fmt: skip
+    with pytest.raises(ValueError, match="not with --resume"):
+        train("ppo", out=ppo_run, resume=True, init_from=ppo_run, progress=False, command="t")
+    assert not (tmp_path / "x").exists()

@@ -868,9 +868,12 @@ def report_text(
         "the env version) and know only the nominal model; on `agile` the reference "
         "controllers track the paper's slew re-planned (Eq. 8) for the maneuver time. No "
         "policy is told what a task feature draws: the classical laws steer all four gimbals "
-        "even when one is stuck (no fault detection). Each agent acts in the env it was "
-        "trained in, with the family's env kwargs on top; the shipped agents were trained on "
-        "the nominal task only.",
+        "even when one is stuck, except `pinv_fdi`, which detects a stuck gimbal from its "
+        "observations and steers with the other three. Each agent acts in the env it was "
+        "trained in, with the family's env kwargs on top; the agents were trained on the "
+        "nominal task, except `ppo_v1_dr_*` (domain randomization over the model, sensing, "
+        "disturbance and actuator families, `training/configs/ppo_v1_dr.yml`; never a "
+        "fault).",
         "",
         "| policy | kind | env | what | wall (s) |",
         "|---|---|---|---|---|",

@@ -41,6 +41,14 @@ def register_train(subparsers: Any) -> None:
         metavar="BASE",
         help="learn a correction on a classical policy (e.g. reference)",
     )
+    p.add_argument(
+        "--init-from",
+        default=None,
+        metavar="AGENT_DIR",
+        help="start from a trained agent's weights and observation normalization (its safe "
+        "format: agent.json, policy.safetensors), e.g. to fine-tune it on harder tasks; "
+        "same algo, network and spaces; not with --resume",
+    )
     p.add_argument("--vec-env", choices=("native", "subproc", "dummy"), default="native")
     p.add_argument("--eval-episodes", type=int, default=16)
     p.add_argument("--eval-every", type=int, default=None, help="env steps between evaluations")
@@ -65,6 +73,7 @@ def _run_train(args: argparse.Namespace) -> int:
         out=args.out,
         resume=args.resume,
         residual=args.residual,
+        init_from=args.init_from,
         vec_env=args.vec_env,
         eval_episodes=args.eval_episodes,
         eval_every=args.eval_every,

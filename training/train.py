@@ -13,7 +13,9 @@ lines), the final agent in the safe format of :mod:`training.agent_format`
 ``tb/`` (TensorBoard), ``eval/evaluations.npz`` and ``summary.json``.
 
 ``--resume`` reads the checkpoints, which are SB3 pickles: it trusts them as the
-user's own run's files, and says so.
+user's own run's files, and says so. ``--init-from AGENT_DIR`` starts a new run from a
+trained agent's weights and observation statistics, read from its safe format (nothing
+unpickled): fine-tuning, e.g. a nominal agent under domain randomization.
 """
 
 from __future__ import annotations
@@ -54,7 +56,14 @@ from stable_baselines3.common.vec_env import (
 
 from baselines.evaluation import MIN_MEASURE_TARGET, EvaluationResult, evaluate
 from cmg_gym.io import atomic_write, read_json_object, write_json
-from training.agent_format import ACTIVATIONS, ALGOS, model_exporter
+from training.agent_format import (
+    ACTIVATIONS,
+    ALGOS,
+    WEIGHTS_FILE,
+    model_exporter,
+    read_agent,
+    sha256,
+)
 from training.agents import acting_env, cmg_env_ids, load_policy, trained_env
 from training.residual import DEFAULT_SCALE, ResidualVecEnv, ResidualWrapper, check_scale
 from training.vec_env import ENV_ID, SB3VecEnv
@@ -482,6 +491,85 @@ def _restore(
     return model
 
 
+@dataclass
+class InitialAgent:
+    """A trained agent a new run starts from (``--init-from``)."""
+
+    state: dict[str, torch.Tensor]
+    obs_mean: np.ndarray | None
+    obs_var: np.ndarray | None
+    obs_count: float
+    record: dict[str, Any]
+    """What ``run.json`` says of it (path, steps, hash of its weights)."""
+
+    def apply(self, model: BaseAlgorithm) -> None:
+        model.policy.load_state_dict(self.state)
+        vn = model.get_vec_normalize_env()
+        if vn is not None and self.obs_mean is not None:
+            vn.obs_rms.mean = self.obs_mean.copy()
+            vn.obs_rms.var = self.obs_var.copy()
+            vn.obs_rms.count = self.obs_count
+
+
+def _initial_agent(path: Any, algo: str, spec: TrainSpec, seed: int) -> InitialAgent:
+    """Read and check ``--init-from``: the agent's algo, spaces, network and normalization
+    must be the new run's (a probe model of the run's spec takes its weights); every
+    mismatch is a ``ValueError`` naming it."""
+    agent_dir = Path(path)
+    if not (agent_dir / "agent.json").is_file():
+        raise ValueError(f"--init-from: {agent_dir} has no agent.json (the safe agent format)")
+    meta, policy, norm = read_agent(agent_dir)
+    if meta.algo != algo:
+        raise ValueError(f"--init-from: {agent_dir} is a {meta.algo} agent, this run trains {algo}")
+    if meta.residual is not None or spec.residual is not None:
+        raise ValueError("--init-from: residual agents are not supported")
+    probe_env = make_env(spec, 1, seed)
+    try:
+        for name, ours, theirs in (
+            ("observation", probe_env.observation_space, meta.observation_space),
+            ("action", probe_env.action_space, meta.action_space),
+        ):
+            if ours.shape != theirs.shape:
+                raise ValueError(
+                    f"--init-from: {agent_dir} has {name}s of shape {theirs.shape}, "
+                    f"{spec.env_id} has {ours.shape}"
+                )
+        if (norm is None) != (spec.normalize is None or not spec.normalize.get("norm_obs", True)):
+            raise ValueError(
+                f"--init-from: {agent_dir} {'has no' if norm is None else 'has'} observation "
+                "normalization, the config's 'normalize' differs"
+            )
+        probe = ALGOS[algo](
+            spec.policy, probe_env, seed=seed, device="cpu", verbose=0,
+            **spec.algo_arguments(probe_env.action_space),
+        )  # fmt: skip
+        state = policy.state_dict()
+        try:
+            probe.policy.load_state_dict(state)
+        except RuntimeError as exc:
+            first = str(exc).strip().splitlines()[-1].strip()
+            raise ValueError(
+                f"--init-from: {agent_dir}'s network does not match the config's "
+                f"policy_kwargs ({first})"
+            ) from None
+    finally:
+        probe_env.close()
+    weights = (agent_dir / WEIGHTS_FILE).read_bytes()
+    return InitialAgent(
+        state={k: v.detach().clone() for k, v in state.items()},
+        obs_mean=None if norm is None else norm.mean,
+        obs_var=None if norm is None else norm.var,
+        obs_count=0.0 if norm is None else norm.count,
+        record={
+            "path": str(agent_dir),
+            "env_id": meta.env_id,
+            "env_kwargs": meta.env_kwargs,
+            "num_timesteps": meta.num_timesteps,
+            "policy_sha256": sha256(weights),
+        },
+    )
+
+
 def train(
     algo: str,
     config: str | os.PathLike[str] | None = None,
@@ -491,6 +579,7 @@ def train(
     out: str | os.PathLike[str] | None = None,
     resume: bool = False,
     residual: str | None = None,
+    init_from: str | os.PathLike[str] | None = None,
     vec_env: str = "native",
     eval_episodes: int = 16,
     eval_every: int | None = None,
@@ -503,10 +592,13 @@ def train(
     """Train (or, with ``resume``, continue) one agent; returns the run's ``summary.json``.
 
     ``callbacks`` are appended to the run's own (checkpoints, evaluation, wall-clock
-    limit), e.g. for a hyperparameter search.
+    limit), e.g. for a hyperparameter search. ``init_from``: an agent directory (safe
+    format) whose weights and observation statistics the new run starts from.
     """
     torch.set_num_threads(1)
     command = command if command is not None else shlex.join(sys.argv)
+    if resume and init_from is not None:
+        raise ValueError("--init-from: not with --resume (a run resumes from its own checkpoint)")
     if resume:
         if out is None:
             raise ValueError("--resume: give the run directory to continue with --out")
@@ -529,6 +621,7 @@ def train(
         if timesteps is not None:
             spec.n_timesteps = int(timesteps)
         run["commands"].append(command)
+        start_from = None
     else:
         if algo not in ALGOS:
             raise ValueError(f"algo: expected one of {sorted(ALGOS)}, got {algo!r}")
@@ -553,6 +646,8 @@ def train(
         run_dir = Path(out) if out is not None else Path("runs") / name
         if (run_dir / "run.json").exists():
             raise ValueError(f"--out: {run_dir} already holds a run; use --resume or a new dir")
+        # checked in full before the run directory exists
+        start_from = _initial_agent(init_from, algo, spec, seed) if init_from else None
         run_dir.mkdir(parents=True, exist_ok=True)
         _dump_config(run_dir / "config.yml", env_id, hp)
         eval_every = eval_every or max(spec.n_timesteps // 20, 1_000)
@@ -570,6 +665,7 @@ def train(
             "eval_seed": EVAL_SEED,
             "eval_every": eval_every,
             "checkpoint_every": checkpoint_every,
+            "init_from": None if start_from is None else start_from.record,
             "wall_time_s": 0.0,
             "commands": [command],
         }
@@ -601,6 +697,8 @@ def train(
             tensorboard_log=str(run_dir / "tb"),
             **spec.algo_arguments(venv.action_space),
         )
+        if not resume and start_from is not None:
+            start_from.apply(model)
     checkpoints = RunCheckpointCallback(
         save_freq=max(checkpoint_every // n_envs, 1),
         save_path=str(run_dir / "checkpoints"),

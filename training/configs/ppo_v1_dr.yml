@@ -1,7 +1,11 @@
 # PPO on CMGSlew-v1 with domain randomization over the benchmark's task families
 # (baselines/families.py): the true inertia, wheel momentum and pyramid angle, sensor bias
-# and noise, a disturbance torque and a gimbal servo lag, drawn per episode at about the
-# middle of each family's levels; on the yaw-offset scenario, the families' base.
+# and noise, a disturbance torque and a gimbal servo lag, drawn per episode, all at once,
+# at levels where the classical laws still succeed (the second level of each family, the
+# third of model uncertainty: inertia +-25%, 0.25 deg bias, 1 N m, 0.5 s lag); on the
+# yaw-offset scenario, the families' base.
+# A first run at the middle levels (inertia +-50%, 3 N m, 1 s lag: where the classical laws
+# start to fail, all at once) never succeeded in 16 M steps (docs/training.md).
 #   cmg-gym train --algo ppo --config training/configs/ppo_v1_dr.yml
 CMGSlew-v1:
   n_timesteps: !!float 2e7
@@ -21,7 +25,7 @@ CMGSlew-v1:
   policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), log_std_init=-0.5)"
   env_kwargs:
     scenario: paper_yaw_offset
-    model_uncertainty: {inertia: 0.5, wheel_momentum: 0.125, pyramid_angle_deg: 5.0}
-    sensing: {attitude_noise_deg: 0.02, attitude_bias_deg: 0.1, rate_noise: 2.0e-5, rate_bias: 2.0e-6}
-    disturbance: {constant_torque: 3.0, gravity_gradient_rate: 0.0011}
-    actuator: {lag_time_constant: 1.0, max_gimbal_acceleration: 0.5, rate_noise: 0.002}
+    model_uncertainty: {inertia: 0.25, wheel_momentum: 0.0625, pyramid_angle_deg: 2.5}
+    sensing: {attitude_noise_deg: 0.025, attitude_bias_deg: 0.25, rate_noise: 2.5e-5, rate_bias: 5.0e-6}
+    disturbance: {constant_torque: 1.0, gravity_gradient_rate: 0.0011}
+    actuator: {lag_time_constant: 0.5, max_gimbal_acceleration: 0.5, rate_noise: 0.002}
