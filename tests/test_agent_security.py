@@ -20,13 +20,14 @@ from cmg_gym.cli import main
 from cmg_gym.config import SlewConfig
 from training.agent_format import ALGOS, model_exporter, verify_manifest, write_manifest
 from training.agents import (
+    PRETRAINED_DIR,
     EnvMismatchWarning,
     UnsafeAgentWarning,
     load_agent,
     load_policy,
+    shipped_agents,
     trained_env,
 )
-from training.compare import PRETRAINED_DIR, shipped_agents
 from training.residual import ResidualPolicy, combine
 from training.vec_env import SB3VecEnv
 

@@ -53,6 +53,20 @@ from training.agent_format import (
 from training.residual import ResidualPolicy, make_base_policy
 
 DEFAULT_ENV_ID = "CMGSlew-v0"
+PRETRAINED_DIR = Path(__file__).parent / "pretrained"
+"""Where the shipped agents live (``python -m training.ship`` writes there)."""
+
+
+def shipped_agents(root: Path = PRETRAINED_DIR) -> list[Path]:
+    """Agent directories of the shipped agents (``<root>/<name>/agent.json``; one with only
+    SB3's ``model.zip`` is listed too, and refused when loaded untrusted), sorted by name."""
+    if not root.is_dir():
+        return []
+    return sorted(
+        p for p in root.iterdir() if (p / "agent.json").is_file() or (p / "model.zip").is_file()
+    )
+
+
 """The env id of SB3 runs that do not record one (all runs before env ids were recorded)."""
 _CHECKPOINT = re.compile(r"model_(\d+)_steps\.zip")
 

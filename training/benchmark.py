@@ -59,7 +59,6 @@ QUICK_EPISODES = 4
 QUICK_CLASSICAL = ("reference", "gsr", "gsr_tuned")
 """The classical policies of ``--quick``."""
 CLASSICAL_ENV_ID = "CMGSlew-v1"
-PRETRAINED_DIR = Path(__file__).parent / "pretrained"
 PROTOCOL_KWARGS = ("success_attitude_deg", "success_rate", "terminate_on_singularity")
 """Env kwargs that set the success rule and episode end: an agent's training values
 are dropped, so it is scored by the env defaults like every other policy."""
@@ -183,13 +182,6 @@ def agent_spec(path: str | os.PathLike[str], name: str | None = None) -> PolicyS
     return PolicySpec(
         label, "agent", env_id, build, base, source, f"agent trained in {env_id} on `{trained_on}`"
     )
-
-
-def shipped_agents(root: Path = PRETRAINED_DIR) -> list[Path]:
-    """The shipped agent directories (``training/pretrained/<name>/agent.json``)."""
-    if not root.is_dir():
-        return []
-    return sorted(p for p in root.iterdir() if (p / "agent.json").is_file())
 
 
 def resolve_policy(spec: str | PolicySpec) -> PolicySpec:
@@ -429,6 +421,8 @@ def _policies(
     if agents is None:
         agents = not quick
     if agents is True:
+        from training.agents import shipped_agents
+
         specs += [agent_spec(p) for p in shipped_agents()]
     elif agents is not False:
         specs += [agent_spec(p) for p in agents]

@@ -45,11 +45,16 @@ from baselines.policies import POLICY_NAMES, make_policy
 from baselines.policy import Policy
 from cmg_gym.config import SlewConfig
 from cmg_gym.io import write_text
-from training.agents import EnvMismatchWarning, acting_env, load_policy, trained_env
+from training.agents import (
+    EnvMismatchWarning,
+    acting_env,
+    load_policy,
+    shipped_agents,
+    trained_env,
+)
 from training.stats import aggregate_runs, seed_table
 from training.vec_env import ENV_ID
 
-PRETRAINED_DIR = Path(__file__).parent / "pretrained"
 SCENARIOS = ("paper", "paper_yaw_offset", "random")
 SWEEP_OFFSETS_DEG = np.arange(-40.0, 40.1, 5.0)
 OBSERVED_KWARGS = frozenset({"dt", "substeps", "horizon", "omega_bound", "spacecraft", "cluster"})
@@ -58,16 +63,6 @@ with other values is refused (unless ``allow_env_mismatch``)."""
 TOLERATED_KWARGS = ENV_KWARGS - OBSERVED_KWARGS
 """Env kwargs an agent may have been trained with other values of and still be compared
 in the default env: rewards, success tolerances, termination, scenario parameters."""
-
-
-def shipped_agents(root: Path = PRETRAINED_DIR) -> list[Path]:
-    """Agent directories of the shipped agents (``training/pretrained/<name>/agent.json``;
-    one with only SB3's ``model.zip`` is listed too, and refused when loaded untrusted)."""
-    if not root.is_dir():
-        return []
-    return sorted(
-        p for p in root.iterdir() if (p / "agent.json").is_file() or (p / "model.zip").is_file()
-    )
 
 
 def _agent_policy(path: Path, config: SlewConfig, trust: bool, allow_env_mismatch: bool) -> Policy:

@@ -44,6 +44,7 @@ from training.agent_format import (
 )
 from training.agents import (
     DEFAULT_ENV_ID,
+    PRETRAINED_DIR,
     UnsafeAgentWarning,
     load_agent,
     load_model,
@@ -51,7 +52,6 @@ from training.agents import (
 )
 from training.train import final_evaluation, paper_slew_check
 
-PRETRAINED_DIR = Path(__file__).parent / "pretrained"
 SB3_FILES = ("model.zip", "best_model.zip", "vecnormalize.pkl")
 CHECK_OBSERVATIONS = 4096
 """Observations (uniform in the observation box, seed 0) on which a conversion's actions
