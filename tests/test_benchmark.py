@@ -238,3 +238,17 @@ def test_levels_no_policy_solves():
         ],
     }  # fmt: skip
     assert where_it_breaks(report)["no_success_levels"] == [{"family": "f", "level": 2.0}]
+
+
+def test_plot_lines_group_agents_by_seed_but_not_classical_policies():
+    from training.benchmark import seed_groups
+
+    names = ["pinv", "ppo_v1_s0", "sac", "ppo_v1_s1", "sac_s1", "sac_residual", "reference_s1"]
+    kinds = {n: "agent" for n in names} | {"pinv": "classical", "reference_s1": "classical"}
+    assert seed_groups(names, kinds) == {
+        "pinv": ["pinv"],
+        "ppo_v1": ["ppo_v1_s0", "ppo_v1_s1"],
+        "sac": ["sac", "sac_s1"],
+        "sac_residual": ["sac_residual"],
+        "reference_s1": ["reference_s1"],
+    }

@@ -36,6 +36,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import re
 import shlex
 import sys
 import time
@@ -932,9 +933,24 @@ def protocol_text(report: dict[str, Any]) -> list[str]:
     ]
 
 
+_SEED_SUFFIX = re.compile(r"_s\d+$")
+
+
+def seed_groups(names: Sequence[str], kinds: dict[str, str]) -> dict[str, list[str]]:
+    """Plot lines: each classical policy alone, agents grouped by name without their
+    ``_s<seed>`` suffix (``ppo_v1_s0``, ``ppo_v1_s1`` -> ``ppo_v1``; ``sac`` and
+    ``sac_s1`` -> ``sac``), in first-seen order."""
+    groups: dict[str, list[str]] = {}
+    for name in names:
+        key = name if kinds[name] == "classical" else _SEED_SUFFIX.sub("", name)
+        groups.setdefault(key, []).append(name)
+    return groups
+
+
 def plot_family(report: dict[str, Any], family: str, path: str | os.PathLike[str]) -> Path:
-    """``benchmark_<family>.png``: success rate and min m against the difficulty, one line
-    per policy, two stacked panels."""
+    """``benchmark_<family>.png``: success rate and min m against the difficulty, two
+    stacked panels; one line per classical policy and one per agent config (the median
+    over its training seeds, shaded between the seeds' lowest and highest)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -944,32 +960,44 @@ def plot_family(report: dict[str, Any], family: str, path: str | os.PathLike[str
     info = report["families"][family]
     levels = np.array([float(x) for x in info["levels"]])
     names = [n for n in report["policies"] if any((n, family, lv) in index for lv in levels)]
+    kinds = {n: report["policies"][n]["kind"] for n in names}
+    groups = seed_groups(names, kinds)
     fig, axes = plt.subplots(2, 1, figsize=(10, 7.5), sharex=True)
     colors = plt.get_cmap("tab20").colors
     # Lines that coincide (many policies at 100%) are offset by up to +-2 points to stay visible.
-    offsets = np.linspace(-2.0, 2.0, len(names)) if len(names) > 1 else np.zeros(1)
-    for k, name in enumerate(names):
-        entries = [index.get((name, family, lv)) for lv in levels]
-        ok = np.array([e is not None and e["status"] == "ok" for e in entries])
-        success = np.array([100 * _success(e) for e in entries]) + offsets[k]
+    offsets = np.linspace(-2.0, 2.0, len(groups)) if len(groups) > 1 else np.zeros(1)
+    for k, (label, members) in enumerate(groups.items()):
+        entries = [[index.get((m, family, lv)) for lv in levels] for m in members]
+        ok = np.array([[e is not None and e["status"] == "ok" for e in row] for row in entries])
+        success = np.array([[100 * _success(e) for e in row] for row in entries])
         measure = np.array(
             [
-                e["min_singularity_measure_min"] if o else np.nan
-                for e, o in zip(entries, ok, strict=True)
+                [
+                    e["min_singularity_measure_min"] if o else np.nan
+                    for e, o in zip(row, oks, strict=True)
+                ]
+                for row, oks in zip(entries, ok, strict=True)
             ]
         )
-        agent = report["policies"][name]["kind"] != "classical"
-        style = {
-            "color": colors[(2 * k) % 20 + (k // 10) % 2],
-            "ls": "--" if agent else "-",
-            "marker": "s" if agent else "o",
-            "ms": 4,
-            "lw": 1.4,
-        }
-        axes[0].plot(levels, success, label=name, **style)
-        axes[1].plot(levels, measure, **style)
-        if not ok.all():
-            axes[0].plot(levels[~ok], success[~ok], "x", color=style["color"], ms=9, mew=2)
+        agent = kinds[members[0]] != "classical"
+        color = colors[(2 * k) % 20 + (k // 10) % 2]
+        style = {"color": color, "ls": "--" if agent else "-", "marker": "s" if agent else "o",
+                 "ms": 4, "lw": 1.4}  # fmt: skip
+        if len(members) > 1:
+            label += f" ({len(members)} seeds)"
+            for ax, values in ((axes[0], success + offsets[k]), (axes[1], measure)):
+                with warnings.catch_warnings():  # all-NaN columns: every seed raised there
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    low, high = np.nanmin(values, axis=0), np.nanmax(values, axis=0)
+                ax.fill_between(levels, low, high, color=color, alpha=0.12, lw=0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            axes[0].plot(levels, np.median(success, axis=0) + offsets[k], label=label, **style)
+            axes[1].plot(levels, np.nanmedian(measure, axis=0), **style)
+        raised = ~ok.all(axis=0)
+        if raised.any():
+            axes[0].plot(levels[raised], np.median(success, axis=0)[raised] + offsets[k], "x",
+                         color=color, ms=9, mew=2)  # fmt: skip
     axes[0].set_ylabel("success rate (%)\n(lines offset by up to +-2 points)")
     axes[0].set_ylim(-5, 105)
     raised = any(
@@ -1006,7 +1034,7 @@ def plot_family(report: dict[str, Any], family: str, path: str | os.PathLike[str
         fontsize=8,
         loc="center left",
         bbox_to_anchor=(1.01, 0.5),
-        title="solid: classical\ndashed: agents",
+        title="solid: classical\ndashed: agents (median\nover seeds, band: range)",
         title_fontsize=8,
     )
     axes[1].legend(fontsize=8, loc="upper right")
