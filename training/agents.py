@@ -53,6 +53,8 @@ from training.agent_format import (
 from training.residual import ResidualPolicy, make_base_policy
 
 DEFAULT_ENV_ID = "CMGSlew-v0"
+"""The env id of SB3 runs that do not record one (all runs before env ids were recorded)."""
+_CHECKPOINT = re.compile(r"model_(\d+)_steps\.zip")
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
 """Where the shipped agents live (``python -m training.ship`` writes there)."""
 
@@ -65,10 +67,6 @@ def shipped_agents(root: Path = PRETRAINED_DIR) -> list[Path]:
     return sorted(
         p for p in root.iterdir() if (p / "agent.json").is_file() or (p / "model.zip").is_file()
     )
-
-
-"""The env id of SB3 runs that do not record one (all runs before env ids were recorded)."""
-_CHECKPOINT = re.compile(r"model_(\d+)_steps\.zip")
 
 
 class UnsafeAgentWarning(UserWarning):

@@ -36,7 +36,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import re
 import shlex
 import sys
 import time
@@ -52,6 +51,7 @@ from baselines.evaluation import MIN_MEASURE_TARGET, evaluate
 from baselines.families import CLASSICAL, FAMILIES, TUNED_GAINS, Family, classical_policy
 from baselines.policy import Policy
 from cmg_gym.io import atomic_write, write_json, write_text
+from training.stats import seed_base
 
 DEFAULT_SEED = 2_000_000
 """First held-out seed: episode ``i`` of every level uses ``DEFAULT_SEED + i``."""
@@ -933,16 +933,13 @@ def protocol_text(report: dict[str, Any]) -> list[str]:
     ]
 
 
-_SEED_SUFFIX = re.compile(r"_s\d+$")
-
-
 def seed_groups(names: Sequence[str], kinds: dict[str, str]) -> dict[str, list[str]]:
-    """Plot lines: each classical policy alone, agents grouped by name without their
-    ``_s<seed>`` suffix (``ppo_v1_s0``, ``ppo_v1_s1`` -> ``ppo_v1``; ``sac`` and
-    ``sac_s1`` -> ``sac``), in first-seen order."""
+    """Plot lines: each classical policy alone, agents grouped by the agent they are a
+    seed of (:func:`training.stats.seed_base`: ``ppo_v1_s0``, ``ppo_v1_s1`` -> ``ppo_v1``;
+    ``sac`` and ``sac_s1`` -> ``sac``), in first-seen order."""
     groups: dict[str, list[str]] = {}
     for name in names:
-        key = name if kinds[name] == "classical" else _SEED_SUFFIX.sub("", name)
+        key = name if kinds[name] == "classical" else seed_base(name) or name
         groups.setdefault(key, []).append(name)
     return groups
 

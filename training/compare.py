@@ -23,7 +23,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import re
 import shlex
 import sys
 import time
@@ -52,7 +51,7 @@ from training.agents import (
     shipped_agents,
     trained_env,
 )
-from training.stats import aggregate_runs, seed_table
+from training.stats import aggregate_runs, seed_base, seed_table
 from training.vec_env import ENV_ID
 
 SCENARIOS = ("paper", "paper_yaw_offset", "random")
@@ -347,8 +346,6 @@ def compare(
     }
 
 
-SEED_SUFFIX = re.compile(r"^(?P<base>.+)_s(?P<seed>\d+)$")
-"""Shipped agents named ``<base>_s<seed>`` are seeds of one agent (spread reported)."""
 SEED_METRICS = (
     ("final_error_deg", "final error (deg)"),
     ("min_singularity_measure", "min m"),
@@ -364,9 +361,9 @@ def seed_spread(
     (:func:`training.stats.aggregate_runs`, as rliable computes it) and the per-seed means."""
     groups: dict[str, list[str]] = {}
     for name in agents:
-        m = SEED_SUFFIX.match(name)
-        if m is not None:
-            groups.setdefault(m.group("base"), []).append(name)
+        base = seed_base(name)
+        if base is not None:
+            groups.setdefault(base, []).append(name)
     out: dict[str, Any] = {}
     for base, members in sorted(groups.items()):
         if len(members) < 2:

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -43,6 +44,17 @@ METRICS = ("success", "final_error_deg", "min_singularity_measure", "final_gimba
 """Per-episode numbers of :func:`baselines.evaluation.evaluate` that :func:`seed_scores`
 returns by default (``success`` as 0 or 1)."""
 _CHUNK = 1_000
+
+
+_SEED_SUFFIX = re.compile(r"^(?P<base>.+)_s\d+$")
+
+
+def seed_base(name: str) -> str | None:
+    """The agent that ``name`` is one training seed of: shipped agents named
+    ``<base>_s<seed>`` are seeds of ``<base>`` (``ppo_v1_s2`` -> ``ppo_v1``); ``None``
+    for a name without that suffix."""
+    m = _SEED_SUFFIX.match(name)
+    return None if m is None else m.group("base")
 
 
 def iqm(scores: np.ndarray) -> float:
