@@ -224,13 +224,15 @@ class FaultTolerantRegulator(RegulatorPolicy):
         self.stuck[fresh] = -1
         newly = (self.stuck < 0) & (self._count >= self.detect_steps).any(axis=1)
         self.stuck[newly] = np.argmax(self._count[newly] >= self.detect_steps, axis=1)
-        c = physics.cmg_jacobian(sigma, self.config.cluster)
         rates = self.law(sigma, tau, self.config.cluster, time=obs["time"]).gimbal_rates
-        for i in np.flatnonzero(self.stuck >= 0):
+        faulty = np.flatnonzero(self.stuck >= 0)
+        # the Jacobian only where a gimbal is stuck (before any fault the law steers alone)
+        c = physics.cmg_jacobian(sigma[faulty], self.config.cluster) if faulty.size else None
+        for row, i in enumerate(faulty):
             j = self.stuck[i]
             keep = [k for k in range(4) if k != j]
             r = np.zeros(4)
-            r[keep] = np.linalg.lstsq(c[i][:, keep], tau[i], rcond=None)[0]
+            r[keep] = np.linalg.lstsq(c[row][:, keep], tau[i], rcond=None)[0]
             rates[i] = limit_gimbal_rates(r, self.max_gimbal_rate)
         self._sigma, self._rates = sigma.copy(), rates.copy()
         return rates

@@ -58,8 +58,10 @@ from baselines.evaluation import MIN_MEASURE_TARGET, EvaluationResult, evaluate
 from cmg_gym.io import atomic_write, read_json_object, write_json
 from training.agent_format import (
     ACTIVATIONS,
+    AGENT_FILE,
     ALGOS,
     WEIGHTS_FILE,
+    ObsNormalization,
     model_exporter,
     read_agent,
     sha256,
@@ -496,19 +498,17 @@ class InitialAgent:
     """A trained agent a new run starts from (``--init-from``)."""
 
     state: dict[str, torch.Tensor]
-    obs_mean: np.ndarray | None
-    obs_var: np.ndarray | None
-    obs_count: float
+    normalization: ObsNormalization | None
     record: dict[str, Any]
     """What ``run.json`` says of it (path, steps, hash of its weights)."""
 
     def apply(self, model: BaseAlgorithm) -> None:
         model.policy.load_state_dict(self.state)
         vn = model.get_vec_normalize_env()
-        if vn is not None and self.obs_mean is not None:
-            vn.obs_rms.mean = self.obs_mean.copy()
-            vn.obs_rms.var = self.obs_var.copy()
-            vn.obs_rms.count = self.obs_count
+        if vn is not None and self.normalization is not None:
+            vn.obs_rms.mean = self.normalization.mean.copy()
+            vn.obs_rms.var = self.normalization.var.copy()
+            vn.obs_rms.count = self.normalization.count
 
 
 def _initial_agent(path: Any, algo: str, spec: TrainSpec, seed: int) -> InitialAgent:
@@ -516,7 +516,7 @@ def _initial_agent(path: Any, algo: str, spec: TrainSpec, seed: int) -> InitialA
     must be the new run's (a probe model of the run's spec takes its weights); every
     mismatch is a ``ValueError`` naming it."""
     agent_dir = Path(path)
-    if not (agent_dir / "agent.json").is_file():
+    if not (agent_dir / AGENT_FILE).is_file():
         raise ValueError(f"--init-from: {agent_dir} has no agent.json (the safe agent format)")
     meta, policy, norm = read_agent(agent_dir)
     if meta.algo != algo:
@@ -557,9 +557,7 @@ def _initial_agent(path: Any, algo: str, spec: TrainSpec, seed: int) -> InitialA
     weights = (agent_dir / WEIGHTS_FILE).read_bytes()
     return InitialAgent(
         state={k: v.detach().clone() for k, v in state.items()},
-        obs_mean=None if norm is None else norm.mean,
-        obs_var=None if norm is None else norm.var,
-        obs_count=0.0 if norm is None else norm.count,
+        normalization=norm,
         record={
             "path": str(agent_dir),
             "env_id": meta.env_id,
@@ -697,7 +695,7 @@ def train(
             tensorboard_log=str(run_dir / "tb"),
             **spec.algo_arguments(venv.action_space),
         )
-        if not resume and start_from is not None:
+        if start_from is not None:
             start_from.apply(model)
     checkpoints = RunCheckpointCallback(
         save_freq=max(checkpoint_every // n_envs, 1),
