@@ -281,12 +281,15 @@ def _run(
     success = np.zeros(n, dtype=bool)
     terminated_any = np.zeros(n, dtype=bool)
     starts = np.ones(n, dtype=bool)
+    state = None  # a recurrent policy's memory, handed back each step (SB3's evaluate_policy)
     bar = tqdm(
         total=cfg.max_steps, desc=f"{label} on {scenario}", unit="step", disable=not progress
     )
     with bar:
         for step in range(1, cfg.max_steps + 1):
-            action, _ = policy.predict(obs, episode_start=starts, deterministic=deterministic)
+            action, state = policy.predict(
+                obs, state=state, episode_start=starts, deterministic=deterministic
+            )
             obs, reward, terminated, truncated, info = env.step(np.asarray(action))
             starts = np.zeros(n, dtype=bool)
             live = ~done

@@ -12,7 +12,9 @@ code it names. An agent directory in this format holds instead:
                             constructor arguments: ``net_arch``, ``activation_fn`` by name,
                             ...), ``observation_space`` and ``action_space`` (Box: shape,
                             dtype, low, high), ``num_timesteps``, ``residual`` (base policy
-                            name or null) and ``residual_scale``
+                            name or null), ``residual_scale`` and ``memory`` (null, or
+                            ``"first_observation"``: the network reads ``[obs, first obs
+                            of the episode]``, :mod:`training.memory`; absent means null)
 ``policy.safetensors``      the SB3 policy's ``state_dict`` (actor and critics), safetensors
 ``normalization.json``      the observation normalization of ``VecNormalize``: ``mean`` and
                             ``var`` (float64 lists), ``clip_obs``, ``epsilon``, ``count``;
@@ -54,6 +56,7 @@ from stable_baselines3.sac.policies import SACPolicy
 from stable_baselines3.td3.policies import TD3Policy
 
 from cmg_gym.io import atomic_write, jsonable, write_json
+from training.memory import check_memory
 
 FORMAT = "cmg-gym-agent"
 FORMAT_VERSION = 1
@@ -174,6 +177,8 @@ class AgentMetadata:
     num_timesteps: int
     residual: str | None = None
     residual_scale: float | None = None
+    memory: str | None = None
+    """What the agent remembers (:data:`training.memory.MEMORY_KINDS`), or ``None``."""
     source: str = ""
     """The file or directory it was read from."""
     trusted: bool = False
@@ -242,6 +247,7 @@ def export_agent(
     num_timesteps: int,
     residual: str | None = None,
     residual_scale: float | None = None,
+    memory: str | None = None,
 ) -> Path:
     """Write ``policy`` (an SB3 policy of ``algo``) to ``out_dir`` in this format.
 
@@ -270,6 +276,7 @@ def export_agent(
         "num_timesteps": int(num_timesteps),
         "residual": residual,
         "residual_scale": residual_scale,
+        "memory": check_memory(memory),
     }
     out = Path(out_dir)
     state = {k: v.detach().cpu().clone().contiguous() for k, v in policy.state_dict().items()}
@@ -500,6 +507,7 @@ def read_agent(
     if isinstance(steps, bool) or not isinstance(steps, int):
         raise ValueError(f"policy: {meta_path}: num_timesteps must be an integer")
     kwargs = _policy_kwargs_from_json(meta.get("policy_kwargs"), meta_path)
+    memory = check_memory(meta.get("memory"), f"policy: {meta_path}: memory")
 
     weights_path = agent_dir / WEIGHTS_FILE
     if not weights_path.is_file():
@@ -528,6 +536,7 @@ def read_agent(
         num_timesteps=steps,
         residual=residual,
         residual_scale=None if residual is None else float(scale),
+        memory=memory,
         source=str(agent_dir),
     )
     return metadata, policy, normalization
@@ -544,10 +553,15 @@ def read_agent_env(agent_dir: str | Path) -> tuple[str, dict[str, Any]]:
 
 
 def model_exporter(
-    algo: str, env_id: str, env_kwargs: dict[str, Any], residual: str | None, scale: float | None
+    algo: str,
+    env_id: str,
+    env_kwargs: dict[str, Any],
+    residual: str | None,
+    scale: float | None,
+    memory: str | None = None,
 ) -> Callable[[BaseAlgorithm, str | Path], Path]:
     """``export(model, out_dir)`` for the models of one run: its policy, its
-    ``VecNormalize`` statistics and the run's env and residual settings."""
+    ``VecNormalize`` statistics and the run's env, residual and memory settings."""
 
     def export(model: BaseAlgorithm, out_dir: str | Path) -> Path:
         return export_agent(
@@ -560,6 +574,7 @@ def model_exporter(
             num_timesteps=model.num_timesteps,
             residual=residual,
             residual_scale=scale,
+            memory=memory,
         )
 
     return export

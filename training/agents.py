@@ -50,6 +50,7 @@ from training.agent_format import (
     read_agent,
     read_agent_env,
 )
+from training.memory import FirstObservationPolicy, memory_space
 from training.residual import ResidualPolicy, make_base_policy
 
 DEFAULT_ENV_ID = "CMGSlew-v0"
@@ -438,8 +439,10 @@ def load_policy(
         env = trained if acting_id == meta.env_id else acting_env(acting_id, meta.env_kwargs)
     else:
         env = acting_env(acting_id, config_kwargs(config))
+    # an agent with memory reads [obs, first obs]: its own space is the env's, twice
+    seen = memory_space(env.observation_space) if meta.memory else env.observation_space
     for what, mine, theirs in (
-        ("observation", meta.observation_space.shape, env.observation_space.shape),
+        ("observation", meta.observation_space.shape, seen.shape),
         ("action", meta.action_space.shape, env.action_space.shape),
     ):
         if tuple(mine) != tuple(theirs):
@@ -454,7 +457,7 @@ def load_policy(
         diffs.update(env_mismatch(trained.config, env.config))
     else:
         # No recorded kwargs (a bare zip): the observation bounds hold the horizon and rate bound.
-        space = env.observation_space
+        space = seen
         if not (
             np.array_equal(meta.observation_space.low, space.low)
             and np.array_equal(meta.observation_space.high, space.high)
@@ -479,7 +482,9 @@ def load_policy(
             ),
             stacklevel=2,
         )
-    agent = SB3Policy(network, normalization, meta, diffs)
+    agent: Policy = SB3Policy(network, normalization, meta, diffs)
+    if meta.memory is not None:
+        agent = FirstObservationPolicy(agent)
     if meta.residual is None:
         return agent
     return ResidualPolicy(

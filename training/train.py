@@ -67,8 +67,18 @@ from training.agent_format import (
     sha256,
 )
 from training.agents import acting_env, cmg_env_ids, load_policy, trained_env
+from training.imitation import (
+    Demonstrations,
+    ImitationConfig,
+    dagger,
+    deterministic_action,
+    expert_labeller,
+    normalization_of,
+    rollout,
+)
+from training.memory import check_memory
 from training.residual import DEFAULT_SCALE, ResidualVecEnv, ResidualWrapper, check_scale
-from training.vec_env import ENV_ID, SB3VecEnv
+from training.vec_env import ENV_ID, FirstObservationVecEnv, SB3VecEnv
 
 CONFIG_DIR = Path(__file__).parent / "configs"
 RESIDUAL_WRAPPER = "training.residual.ResidualWrapper"
@@ -188,6 +198,10 @@ class TrainSpec:
     env_id: str = ENV_ID
     noise_std: float | None = None
     """Standard deviation of Gaussian action noise (``noise_type: normal``), off-policy."""
+    memory: str | None = None
+    """``first_observation``: the agent also sees its episode's first observation."""
+    imitation: ImitationConfig | None = None
+    """Learning from an expert before RL (behaviour cloning, DAgger; :mod:`training.imitation`)."""
 
     @classmethod
     def from_hyperparams(
@@ -200,8 +214,11 @@ class TrainSpec:
         hp = copy.deepcopy(hp)
         n_timesteps = int(float(hp.pop("n_timesteps", 100_000)))
         n_envs = int(hp.pop("n_envs", 1))
-        if n_timesteps < 1 or n_envs < 1:
-            raise ValueError("config: n_timesteps and n_envs must be >= 1")
+        if n_timesteps < (0 if "imitation" in hp else 1) or n_envs < 1:
+            raise ValueError(
+                "config: n_envs must be >= 1 and n_timesteps >= 1 (>= 0 with imitation: "
+                "an agent from the expert alone)"
+            )
         policy = hp.pop("policy", "MlpPolicy")
         env_kwargs = dict(hp.pop("env_kwargs", None) or {})
         acting_env(env_id, env_kwargs)  # validate now, with the argument's name in the error
@@ -235,6 +252,15 @@ class TrainSpec:
                 hp[key] = _schedule(hp[key], key)
         if "train_freq" in hp and isinstance(hp["train_freq"], list):
             hp["train_freq"] = tuple(hp["train_freq"])
+        memory = check_memory(hp.pop("memory", None))
+        imitation = hp.pop("imitation", None)
+        if imitation is not None:
+            imitation = ImitationConfig.from_dict(imitation)
+            imitation.memory = memory is not None
+            if base is not None:
+                raise ValueError("imitation: not with a residual agent")
+            if algo != "ppo":
+                raise ValueError(f"imitation: implemented for ppo, not {algo}")
         noise_type, noise_std = hp.pop("noise_type", None), hp.pop("noise_std", None)
         if noise_type is not None:
             if noise_type != "normal":
@@ -253,6 +279,8 @@ class TrainSpec:
             algo_kwargs=hp,
             env_id=env_id,
             noise_std=None if noise_type is None else float(noise_std),
+            memory=memory,
+            imitation=imitation,
         )
 
     def algo_arguments(self, action_space: Any) -> dict[str, Any]:
@@ -275,7 +303,11 @@ def make_env(spec: TrainSpec, n_envs: int, seed: int | None, backend: str = "nat
         if spec.residual is not None:
             venv = ResidualVecEnv(venv, venv.config, spec.residual, spec.residual_scale)
         venv = VecMonitor(venv)
+        if spec.memory is not None:
+            venv = FirstObservationVecEnv(venv)
     else:
+        if spec.memory is not None:
+            raise ValueError(f"memory: only with the native vec env, not {backend!r}")
         wrapper, wrapper_kwargs = None, None
         if spec.residual is not None:
             wrapper = ResidualWrapper
@@ -312,6 +344,8 @@ def make_eval_env(spec: TrainSpec, episodes: int, seed: int = EVAL_SEED) -> VecE
     if spec.residual is not None:
         venv = ResidualVecEnv(venv, venv.config, spec.residual, spec.residual_scale)
     venv = VecMonitor(venv)
+    if spec.memory is not None:
+        venv = FirstObservationVecEnv(venv)
     if spec.normalize is not None:
         venv = VecNormalize(venv, training=False, norm_reward=False, **_obs_norm(spec))
     return venv
@@ -380,6 +414,160 @@ class WallClockLimit(BaseCallback):
 
     def _on_step(self) -> bool:
         return time.monotonic() - self.start < self.seconds
+
+
+class ActorFreeze(BaseCallback):
+    """PPO fine-tuning of a cloned actor: only the critic learns until ``until_steps`` env
+    steps (``requires_grad`` off for the actor's parameters and ``log_std``), so the first
+    updates do not follow a random critic's advantages away from the expert. Decided by
+    the model's step count, so a resumed run picks up where it was."""
+
+    def __init__(self, until_steps: int) -> None:
+        super().__init__()
+        self.until_steps = until_steps
+
+    def _set(self) -> None:
+        frozen = self.model.num_timesteps < self.until_steps
+        for name, p in self.model.policy.named_parameters():
+            if not name.startswith(("value_net", "mlp_extractor.value_net")):
+                p.requires_grad_(not frozen)
+
+    def _on_training_start(self) -> None:
+        self._set()
+
+    def _on_rollout_end(self) -> None:
+        self._set()
+
+    def _on_step(self) -> bool:
+        return True
+
+
+class BCRegularizer(BaseCallback):
+    """A behaviour-cloning term during PPO fine-tuning: after each rollout, ``steps``
+    minibatch Adam steps on ``|a(obs) - a_expert|^2`` over the expert dataset at learning
+    rate ``learning_rate * decay^k`` (``k``: rollouts so far), the observations normalized
+    with the run's current statistics. Alternating with PPO's own update (DAPG's
+    augmented loss, taken as a separate step) keeps SB3's PPO unchanged."""
+
+    def __init__(
+        self, demos: Demonstrations, learning_rate: float, decay: float, steps: int,
+        batch_size: int, rollout_steps: int, seed: int,
+    ) -> None:  # fmt: skip
+        super().__init__()
+        self.demos, self.decay, self.steps = demos, decay, steps
+        self.batch_size, self.learning_rate = batch_size, learning_rate
+        self.rollout_steps = rollout_steps
+        self.rng = np.random.default_rng(seed)
+        self.optimizer: torch.optim.Optimizer | None = None
+
+    def _on_training_start(self) -> None:
+        params = [p for n, p in self.model.policy.named_parameters()
+                  if not n.startswith(("value_net", "mlp_extractor.value_net", "log_std"))]  # fmt: skip
+        self.optimizer = torch.optim.Adam(params, lr=self.learning_rate)
+
+    def _on_rollout_end(self) -> None:
+        k = self.model.num_timesteps // self.rollout_steps
+        lr = self.learning_rate * self.decay**k
+        if lr < 1e-3 * self.learning_rate or self.optimizer is None:
+            return
+        if not any(p.requires_grad for g in self.optimizer.param_groups for p in g["params"]):
+            return  # the critic's warm-up (ActorFreeze): the actor stays as cloned
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        vn = self.model.get_vec_normalize_env()
+        policy = self.model.policy
+        total = 0.0
+        for _ in range(self.steps):
+            idx = self.rng.integers(0, len(self.demos), self.batch_size)
+            obs = self.demos.observations[idx]
+            if vn is not None:
+                obs = vn.normalize_obs(obs)
+            x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+            y = torch.as_tensor(self.demos.actions[idx])
+            loss = ((deterministic_action(policy, x) - y) ** 2).mean()
+            self.optimizer.zero_grad()
+            loss.backward()
+            self.optimizer.step()
+            total += float(loss.detach())
+        self.logger.record("imitation/bc_learning_rate", lr)
+        self.logger.record("imitation/bc_loss", total / self.steps)
+
+    def _on_step(self) -> bool:
+        return True
+
+
+DEMOS_FILE = "demonstrations.npz"
+"""The expert dataset of a run that learned from an expert (:class:`Demonstrations`)."""
+
+
+def _imitate(
+    model: BaseAlgorithm, spec: TrainSpec, run_dir: Path, run: dict[str, Any],
+    export: Callable[[BaseAlgorithm, str | Path], Path], progress: bool,
+) -> Demonstrations:  # fmt: skip
+    """Behaviour cloning and DAgger into ``model``'s policy before RL: the expert's
+    rollouts set the observation statistics, the dataset goes to ``demonstrations.npz``,
+    the agent as it stands after imitation to ``imitation/`` (safe format), and each
+    round's numbers to ``run.json`` (``imitation``)."""
+    cfg = spec.imitation
+    assert cfg is not None
+    config = acting_env(spec.env_id, spec.env_kwargs).config
+    label = expert_labeller(cfg.expert, config)
+    start = time.monotonic()
+    demos, stats = rollout(
+        spec.env_id, spec.env_kwargs, label, cfg.episodes, cfg.seed, memory=cfg.memory,
+        noise_std=cfg.noise_std, progress=progress,
+    )  # fmt: skip
+    demos.metadata["expert"] = cfg.expert
+    vn = model.get_vec_normalize_env()
+    norm = None
+    if vn is not None and vn.norm_obs:
+        norm = normalization_of(demos.observations, model.observation_space, vn.clip_obs)
+        vn.obs_rms.mean, vn.obs_rms.var = norm.mean.copy(), norm.var.copy()
+        vn.obs_rms.count = norm.count
+    records: list[dict[str, Any]] = [{"expert_rollout": stats.to_dict()}]
+
+    def log(record: dict[str, Any]) -> None:
+        records.append(record)
+        r = record.get("rollout") or {}
+        print(
+            f"imitation round {record['round']}: {record['samples']} samples, BC mse "
+            f"{record['bc']['train_mse']:.3g}"
+            + (f", rollout success {100 * r['success_rate']:.0f}%" if r else "")
+        )
+
+    demos, _ = dagger(
+        model.policy, norm, spec.env_id, spec.env_kwargs, label, cfg, dataset=demos, log=log,
+        progress=progress,
+    )  # fmt: skip
+    demos.save(run_dir / DEMOS_FILE)
+    export(model, run_dir / "imitation")
+    run["imitation"] = {
+        "expert": cfg.expert,
+        "settings": {k: v for k, v in cfg.__dict__.items()},
+        "dataset": DEMOS_FILE,
+        "samples": len(demos),
+        "wall_time_s": time.monotonic() - start,
+        "rounds": records,
+    }
+    run["wall_time_s"] = float(run["wall_time_s"]) + run["imitation"]["wall_time_s"]
+    write_json(run_dir / "run.json", run)
+    return demos
+
+
+def _fine_tune_callbacks(spec: TrainSpec, demos: Demonstrations, seed: int) -> list[BaseCallback]:
+    """The callbacks that keep a cloned PPO agent near its expert while RL fine-tunes it."""
+    cfg = spec.imitation
+    assert cfg is not None
+    rollout_steps = int(spec.algo_kwargs.get("n_steps", 2048)) * spec.n_envs
+    out: list[BaseCallback] = [ActorFreeze(cfg.critic_warmup * rollout_steps)]
+    if cfg.bc_learning_rate > 0:
+        out.append(
+            BCRegularizer(
+                demos, cfg.bc_learning_rate, cfg.bc_decay, cfg.bc_steps, cfg.batch_size,
+                rollout_steps, seed,
+            )  # fmt: skip
+        )
+    return out
 
 
 _CHECKPOINT = re.compile(r"model_(\d+)_steps\.zip")
@@ -594,6 +782,7 @@ def train(
     format) whose weights and observation statistics the new run starts from.
     """
     torch.set_num_threads(1)
+    began = time.monotonic()
     command = command if command is not None else shlex.join(sys.argv)
     if resume and init_from is not None:
         raise ValueError("--init-from: not with --resume (a run resumes from its own checkpoint)")
@@ -669,8 +858,9 @@ def train(
         }
     write_json(run_dir / "run.json", run)
     export = model_exporter(
-        algo, spec.env_id, spec.env_kwargs, residual, spec.residual_scale if residual else None
-    )
+        algo, spec.env_id, spec.env_kwargs, residual, spec.residual_scale if residual else None,
+        spec.memory,
+    )  # fmt: skip
 
     venv = make_env(spec, n_envs, seed, vec_env)
     eval_env = make_eval_env(spec, eval_episodes)
@@ -697,6 +887,12 @@ def train(
         )
         if start_from is not None:
             start_from.apply(model)
+    demos = None
+    if spec.imitation is not None:
+        if ckpt is None:
+            demos = _imitate(model, spec, run_dir, run, export, progress)
+        else:
+            demos = Demonstrations.load(run_dir / DEMOS_FILE)
     checkpoints = RunCheckpointCallback(
         save_freq=max(checkpoint_every // n_envs, 1),
         save_path=str(run_dir / "checkpoints"),
@@ -717,8 +913,11 @@ def train(
             verbose=0,
         ),
     ]
+    if demos is not None:
+        run_callbacks += _fine_tune_callbacks(spec, demos, seed)
     if max_minutes is not None:
-        run_callbacks.append(WallClockLimit(60.0 * max_minutes))
+        # the limit counts the whole run, learning from an expert included
+        run_callbacks.append(WallClockLimit(60.0 * max_minutes - (time.monotonic() - began)))
     run_callbacks += list(callbacks or [])
     remaining = spec.n_timesteps - model.num_timesteps
     start = time.monotonic()

@@ -16,9 +16,15 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
+from stable_baselines3.common.vec_env.base_vec_env import (
+    VecEnv,
+    VecEnvIndices,
+    VecEnvStepReturn,
+    VecEnvWrapper,
+)
 
 import cmg_gym  # noqa: F401  (registers the env ids)
+from training.memory import memory_space, with_first_observation
 
 ENV_ID = "CMGSlew-v0"
 """The default env id (every cmg-gym env id with a native batched twin works)."""
@@ -125,3 +131,30 @@ class SB3VecEnv(VecEnv):
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [None for _ in range(self.num_envs)]
+
+
+class FirstObservationVecEnv(VecEnvWrapper):
+    """Observations ``[obs, first_obs]``: each env's current observation beside the first one
+    of its episode (the training env of :class:`training.memory.FirstObservationPolicy`).
+    ``terminal_observation`` infos get the ended episode's first observation."""
+
+    def __init__(self, venv: VecEnv) -> None:
+        super().__init__(venv, observation_space=memory_space(venv.observation_space))
+        self.first: np.ndarray | None = None
+
+    def reset(self) -> np.ndarray:
+        obs = self.venv.reset()
+        self.first = np.array(obs, dtype=np.float32)
+        return with_first_observation(obs, self.first)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        obs, rewards, dones, infos = self.venv.step_wait()
+        assert self.first is not None, "step before reset"
+        for i in np.flatnonzero(dones):
+            if "terminal_observation" in infos[i]:
+                infos[i]["terminal_observation"] = with_first_observation(
+                    infos[i]["terminal_observation"], self.first[i]
+                )
+        # SB3 autoresets: where an episode ended, obs is the next episode's first
+        self.first[dones] = obs[dones]
+        return with_first_observation(obs, self.first), rewards, dones, infos
