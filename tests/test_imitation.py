@@ -27,9 +27,9 @@ from training.imitation import (
     normalization_of,
     rollout,
 )
-from training.memory import FirstObservationPolicy, memory_space
+from training.memory import HISTORY_LENGTH, Memory, MemoryPolicy
 from training.train import TrainSpec, train
-from training.vec_env import FirstObservationVecEnv, SB3VecEnv
+from training.vec_env import MemoryVecEnv, SB3VecEnv
 
 ENV_ID = "CMGSlew-v1"
 SHORT = {"scenario": "paper_yaw_offset", "horizon": 20.0}
@@ -42,7 +42,11 @@ def short_env():
 
 def _policy(env, width: int = 64, seed: int = 0, memory: bool = False) -> ActorCriticPolicy:
     torch.manual_seed(seed)
-    space = memory_space(env.observation_space) if memory else env.observation_space
+    space = (
+        Memory("first_observation").space(env.observation_space)
+        if memory
+        else env.observation_space
+    )
     return ActorCriticPolicy(
         space, env.action_space, lambda _: 1e-3, net_arch=dict(pi=[width, width], vf=[16])
     )
@@ -152,7 +156,7 @@ def test_first_observation_memory_remembers_each_episodes_start(short_env):
             seen.append(np.array(obs))
             return np.zeros((len(obs), 4), np.float32), None
 
-    policy = FirstObservationPolicy(Recorder())
+    policy = MemoryPolicy(Recorder(), "first_observation")
     a = np.arange(6, dtype=np.float32).reshape(2, 3)
     _, state = policy.predict(a, episode_start=np.array([True, True]))
     _, state = policy.predict(a + 10, state=state, episode_start=np.array([False, True]))
@@ -167,8 +171,37 @@ def test_first_observation_memory_remembers_each_episodes_start(short_env):
     np.testing.assert_array_equal(seen[-1][0, 3:], a[0])
 
 
+def test_history_memory_holds_the_last_observations_newest_first():
+    seen = []
+
+    class Recorder:
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            seen.append(np.array(obs))
+            return np.zeros((len(obs), 4), np.float32), None
+
+    policy = MemoryPolicy(Recorder(), "history")
+    k = 3
+    state = None
+    for t in range(HISTORY_LENGTH + 2):
+        obs = np.full((2, k), float(t), dtype=np.float32)
+        _, state = policy.predict(obs, state=state, episode_start=np.array([t == 0, t in (0, 4)]))
+    # env 0: the last HISTORY_LENGTH steps, newest first; env 1 restarted at t = 4
+    last = HISTORY_LENGTH + 1
+    expected0 = np.concatenate([np.full(k, float(last - j)) for j in range(HISTORY_LENGTH)])
+    expected1 = np.concatenate([np.full(k, v) for v in (5.0, 4.0, 4.0, 4.0)])
+    np.testing.assert_array_equal(seen[-1][0], expected0)
+    np.testing.assert_array_equal(seen[-1][1], expected1)
+    assert Memory("history").space(spaces_box(k)).shape == (HISTORY_LENGTH * k,)
+
+
+def spaces_box(k: int):
+    from gymnasium import spaces
+
+    return spaces.Box(-1.0, 1.0, (k,), np.float32)
+
+
 def test_first_observation_vec_env_matches_the_policy_wrapper():
-    venv = FirstObservationVecEnv(VecMonitor(SB3VecEnv(2, env_id=ENV_ID, **SHORT)))
+    venv = MemoryVecEnv(VecMonitor(SB3VecEnv(2, env_id=ENV_ID, **SHORT)), "first_observation")
     venv.seed(3)
     obs = venv.reset()
     k = obs.shape[1] // 2
@@ -197,8 +230,10 @@ def _imitation_config(tmp_path: Path, **imitation) -> Path:
         "n_epochs": 2,
         "policy_kwargs": "dict(net_arch=dict(pi=[32, 32], vf=[32]), log_std_init=-2.0)",
         "memory": "first_observation",
+        # 20 s episodes end short of the target: keep the expert's "failed" episodes
         "imitation": {
             "expert": "pinv",
+            "drop_failed": False,
             "episodes": 2,
             "rounds": 1,
             "epochs": 2,
@@ -242,7 +277,7 @@ def test_train_with_imitation_writes_the_dataset_and_the_cloned_agent(bc_run):
 def test_a_memory_agent_round_trips_through_the_safe_format(bc_run):
     out, _ = bc_run
     policy = load_policy(out)
-    assert isinstance(policy, FirstObservationPolicy)
+    assert isinstance(policy, MemoryPolicy)
     first = evaluate(policy, "paper_yaw_offset", 3, 7, env_kwargs={"horizon": 20.0},
                      env_id=ENV_ID, progress=False)  # fmt: skip
     again = evaluate(load_policy(out), "paper_yaw_offset", 3, 7, env_kwargs={"horizon": 20.0},
@@ -250,10 +285,11 @@ def test_a_memory_agent_round_trips_through_the_safe_format(bc_run):
     assert first.episodes == again.episodes
     # the same network fed the wrong memory acts otherwise: the memory is used
     obs = acting_env(ENV_ID, SHORT).observation_space.sample()
-    state = np.full_like(obs, 0.5)
+    state = np.full((2, obs.size), 0.5, dtype=np.float32)
     a1, s1 = policy.predict(obs, state=state, episode_start=False)
     a2, _ = policy.predict(obs, state=None)
-    np.testing.assert_array_equal(s1, state)
+    np.testing.assert_array_equal(s1[1], state[1])
+    np.testing.assert_array_equal(s1[0], obs)
     assert not np.allclose(a1, a2)
 
 
@@ -271,7 +307,7 @@ def test_imitation_config_errors_name_the_problem(tmp_path):
     with pytest.raises(ValueError, match="implemented for ppo, not sac"):
         TrainSpec.from_hyperparams("sac", {"imitation": {}}, env_id=ENV_ID)
     spec = TrainSpec.from_hyperparams("ppo", {**hp, "n_timesteps": 0}, env_id=ENV_ID)
-    assert spec.n_timesteps == 0 and spec.imitation.memory is True
+    assert spec.n_timesteps == 0 and spec.imitation.memory == "first_observation"
     with pytest.raises(ValueError, match="n_timesteps >= 1"):
         TrainSpec.from_hyperparams("ppo", {"n_timesteps": 0}, env_id=ENV_ID)
 

@@ -12,9 +12,10 @@ code it names. An agent directory in this format holds instead:
                             constructor arguments: ``net_arch``, ``activation_fn`` by name,
                             ...), ``observation_space`` and ``action_space`` (Box: shape,
                             dtype, low, high), ``num_timesteps``, ``residual`` (base policy
-                            name or null), ``residual_scale`` and ``memory`` (null, or
-                            ``"first_observation"``: the network reads ``[obs, first obs
-                            of the episode]``, :mod:`training.memory`; absent means null)
+                            name or null), ``residual_scale`` and ``memory`` (null, or a kind
+                            of :mod:`training.memory`: ``"first_observation"``, the
+                            network reads ``[obs, first obs of the episode]``; ``"history"``,
+                            the last observations; absent means null)
 ``policy.safetensors``      the SB3 policy's ``state_dict`` (actor and critics), safetensors
 ``normalization.json``      the observation normalization of ``VecNormalize``: ``mean`` and
                             ``var`` (float64 lists), ``clip_obs``, ``epsilon``, ``count``;

@@ -50,7 +50,7 @@ from training.agent_format import (
     read_agent,
     read_agent_env,
 )
-from training.memory import FirstObservationPolicy, memory_space
+from training.memory import Memory, MemoryPolicy
 from training.residual import ResidualPolicy, make_base_policy
 
 DEFAULT_ENV_ID = "CMGSlew-v0"
@@ -439,8 +439,8 @@ def load_policy(
         env = trained if acting_id == meta.env_id else acting_env(acting_id, meta.env_kwargs)
     else:
         env = acting_env(acting_id, config_kwargs(config))
-    # an agent with memory reads [obs, first obs]: its own space is the env's, twice
-    seen = memory_space(env.observation_space) if meta.memory else env.observation_space
+    # an agent with memory reads its memory's input, several observations in one
+    seen = Memory(meta.memory).space(env.observation_space) if meta.memory else env.observation_space
     for what, mine, theirs in (
         ("observation", meta.observation_space.shape, seen.shape),
         ("action", meta.action_space.shape, env.action_space.shape),
@@ -484,7 +484,7 @@ def load_policy(
         )
     agent: Policy = SB3Policy(network, normalization, meta, diffs)
     if meta.memory is not None:
-        agent = FirstObservationPolicy(agent)
+        agent = MemoryPolicy(agent, meta.memory)
     if meta.residual is None:
         return agent
     return ResidualPolicy(

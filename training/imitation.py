@@ -43,7 +43,7 @@ from tqdm.auto import tqdm
 from baselines.policy import Policy
 from cmg_gym.io import atomic_write
 from training.agent_format import ObsNormalization
-from training.memory import with_first_observation
+from training.memory import Memory
 
 DATASET_FORMAT = "cmg-gym-demonstrations"
 DATASET_VERSION = 1
@@ -128,6 +128,14 @@ class Demonstrations:
             meta,
         )
 
+    def without_episodes(self, seeds: list[int]) -> Demonstrations:
+        """The dataset without the rows of the episodes reset with ``seeds``."""
+        keep = ~np.isin(self.episodes, np.asarray(seeds, dtype=np.int64))
+        return Demonstrations(
+            self.observations[keep], self.actions[keep], self.episodes[keep],
+            self.steps[keep], self.rounds[keep], dict(self.metadata),
+        )  # fmt: skip
+
     def save(self, path: str | Path) -> Path:
         """Write ``path`` (.npz, written atomically): the arrays under their names and the
         metadata as JSON text in ``metadata``, with ``format`` and ``format_version``."""
@@ -207,6 +215,8 @@ class RolloutStats:
     expert_share: float
     """Fraction of steps on which the expert's action was applied."""
     wall_time_s: float
+    failed_seeds: list[int] = field(default_factory=list)
+    """Reset seeds of the episodes that did not succeed."""
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -223,7 +233,7 @@ def rollout(
     beta: float = 1.0,
     round_index: int = 0,
     rng: np.random.Generator | None = None,
-    memory: bool = False,
+    memory: str | None = None,
     noise_std: float = 0.0,
     progress: bool = False,
 ) -> tuple[Demonstrations, RolloutStats]:
@@ -252,13 +262,19 @@ def rollout(
         final_error = np.full(n, np.nan)
         success = np.zeros(n, dtype=bool)
         min_m = np.array(info["singularity_measure"], dtype=np.float64)
-        first = obs.copy()
+        mem = Memory(memory) if memory is not None else None
+        state = mem.start(obs) if mem is not None else None
         # a privileged expert reads the truth in info; the target is part of it
         target = np.asarray(env.unwrapped.target_quaternion)
         for k in tqdm(range(max_steps), desc=f"round {round_index}", disable=not progress):
             expert_action = label(obs, {**info, "target_quaternion": target}, starts)
             idx = np.flatnonzero(live)
-            seen = with_first_observation(obs, first) if memory else obs
+            if mem is not None:
+                if k > 0:
+                    state = mem.update(state, obs, starts)
+                seen = mem.input(state)
+            else:
+                seen = obs
             rows_obs.append(seen[idx].copy())
             rows_act.append(expert_action[idx].astype(np.float32))
             rows_ep.append(seed + idx)
@@ -308,6 +324,7 @@ def rollout(
         min_singularity_measure_median=float(np.median(min_m)),
         expert_share=applied_expert / max(applied_total, 1),
         wall_time_s=time.monotonic() - start,
+        failed_seeds=[seed + int(i) for i in np.flatnonzero(~success)],
     )
     return demos, stats
 
@@ -395,6 +412,8 @@ def behaviour_cloning(
     params = [p for name, p in policy.named_parameters() if _is_actor(name)]
     optimizer = torch.optim.Adam(params, lr=learning_rate)
     m = len(demos)
+    if m == 0:
+        raise ValueError("behaviour cloning: the dataset is empty")
     # linear decay to 0 over the fit: with small minibatches a constant rate leaves a noise
     # floor far above the size of the smallest actions
     total = epochs * math.ceil(m / batch_size)
@@ -473,7 +492,8 @@ class ImitationConfig:
     those of the RL fine-tuning that follows (``critic_warmup``, ``bc_*``)."""
 
     expert: str = "reference"
-    """The expert: ``reference`` or any ``baselines.policies`` name."""
+    """The expert: ``reference``, any ``baselines.policies`` name, or ``privileged`` (the
+    regulator built with each episode's truth, :mod:`training.privileged`)."""
     episodes: int = 256
     """Episodes per round (the expert's round 0 and each DAgger round)."""
     rounds: int = 5
@@ -486,14 +506,15 @@ class ImitationConfig:
     """Minibatch size (small: the fit needs thousands of steps to resolve actions of 1e-3)."""
     learning_rate: float = 1e-3
     huber_delta: float = 0.01
+    drop_failed: bool = True
+    """Leave the expert's failed episodes out of its rollouts (:func:`clean_expert_rollouts`)."""
     seed: int = 1_000_000
     """Seed of round 0's first episode; round k starts at ``seed + k * episodes``."""
     noise_std: float = 0.0
     """Gaussian noise (in action units) added to the applied action in every round, so the
     expert's labels show how it corrects deviations (DART: Laskey et al. 2017)."""
-    memory: bool = False
-    """The student also sees the episode's first observation
-    (:class:`training.memory.FirstObservationPolicy`); set from the config's ``memory``."""
+    memory: str | None = None
+    """What the student remembers (:mod:`training.memory`); set from the config's ``memory``."""
     critic_warmup: int = 4
     """RL fine-tuning: rollouts during which only the critic learns (the actor is the
     cloned one, and a random critic's advantages would undo it)."""
@@ -507,6 +528,13 @@ class ImitationConfig:
     """Minibatch steps of the behaviour-cloning term after each rollout."""
 
     def __post_init__(self) -> None:
+        from baselines.policies import POLICY_NAMES
+
+        experts = (*POLICY_NAMES, PRIVILEGED)
+        if self.expert not in experts:
+            raise ValueError(
+                f"imitation.expert: expected one of {', '.join(experts)}, got {self.expert!r}"
+            )
         for name in ("episodes", "epochs", "batch_size", "bc_steps"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -543,6 +571,22 @@ class ImitationConfig:
         return cls(**data)
 
 
+def clean_expert_rollouts(demos: Demonstrations, stats: RolloutStats) -> Demonstrations:
+    """The expert's own rollouts without its failed episodes: the reference fails about
+    one random slew in a hundred (a plan through a near-singular state, or none found),
+    and those episodes' labels run to the rate limit; cloning them costs more than they
+    teach. DAgger's later rounds keep every label (the expert's answer at the learner's
+    states, whatever the episode's end)."""
+    if len(stats.failed_seeds) == stats.episodes:
+        raise ValueError(
+            f"imitation: the expert failed all {stats.episodes} of its episodes, nothing to "
+            "clone (imitation.drop_failed: false clones them anyway)"
+        )
+    out = demos.without_episodes(stats.failed_seeds)
+    out.metadata["dropped_failed_expert_episodes"] = list(stats.failed_seeds)
+    return out
+
+
 def dagger(
     policy: BasePolicy,
     normalization: ObsNormalization | None,
@@ -565,6 +609,8 @@ def dagger(
             env_id, env_kwargs, label, config.episodes, config.seed, round_index=0,
             memory=config.memory, noise_std=config.noise_std, progress=progress,
         )  # fmt: skip
+        if config.drop_failed:
+            dataset = clean_expert_rollouts(dataset, stats)
         dataset.metadata["expert"] = config.expert
         first = {"round": 0, "rollout": stats.to_dict()}
     else:
@@ -600,9 +646,18 @@ def dagger(
     return dataset, history
 
 
+PRIVILEGED = "privileged"
+"""The expert name of :class:`training.privileged.PrivilegedRegulator` (reads the truth)."""
+
+
 def expert_labeller(name: str, config: Any) -> Labeller:
-    """The labels of the classical policy ``name`` (``reference`` or a ``baselines.policies``
-    name) built for an env ``config``, acting on the observations."""
+    """The labels of the expert ``name`` for an env ``config``: a classical policy
+    (``reference`` or a ``baselines.policies`` name) acting on the observations, or
+    :data:`PRIVILEGED`, the regulator acting on the episode's truth."""
+    if name == PRIVILEGED:
+        from training.privileged import PrivilegedRegulator
+
+        return PrivilegedRegulator(config)
     from training.residual import make_base_policy
 
     return policy_labeller(make_base_policy(name, config))

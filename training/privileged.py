@@ -13,7 +13,9 @@ what the teacher knew it has to infer, from a memory of past observations
 The law is the Eq. (18) regulator of :class:`baselines.policies.RegulatorPolicy`
 (saturated body rate toward an intermediate target) with the stiffer gains of the
 benchmark's ``gsr_tuned`` for model errors and disturbances (``k = 0.08``, ``k1 = 0.4``)
-and the GSR steering law; with a stuck gimbal, the torque is met by the three others
+and the pseudoinverse (Eq. 9; GSR's dither, which depends on time and on the
+distance to a singular state, is harder for a student to reproduce and changed
+nothing here); with a stuck gimbal, the torque is met by the three others
 (``C_j^-1 tau``, the isolation of :class:`baselines.policies.FaultTolerantRegulator`).
 """
 
@@ -44,7 +46,7 @@ class PrivilegedRegulator:
     def __init__(
         self,
         config: SlewConfig,
-        law: str = "gsr",
+        law: str = "pinv",
         k: float = 0.08,
         k1: float = 0.4,
         momentum_fraction: float = 0.35,

@@ -70,6 +70,7 @@ from training.agents import acting_env, cmg_env_ids, load_policy, trained_env
 from training.imitation import (
     Demonstrations,
     ImitationConfig,
+    clean_expert_rollouts,
     dagger,
     deterministic_action,
     expert_labeller,
@@ -78,7 +79,7 @@ from training.imitation import (
 )
 from training.memory import check_memory
 from training.residual import DEFAULT_SCALE, ResidualVecEnv, ResidualWrapper, check_scale
-from training.vec_env import ENV_ID, FirstObservationVecEnv, SB3VecEnv
+from training.vec_env import ENV_ID, MemoryVecEnv, SB3VecEnv
 
 CONFIG_DIR = Path(__file__).parent / "configs"
 RESIDUAL_WRAPPER = "training.residual.ResidualWrapper"
@@ -199,7 +200,7 @@ class TrainSpec:
     noise_std: float | None = None
     """Standard deviation of Gaussian action noise (``noise_type: normal``), off-policy."""
     memory: str | None = None
-    """``first_observation``: the agent also sees its episode's first observation."""
+    """What the agent remembers between steps (:data:`training.memory.MEMORY_KINDS`)."""
     imitation: ImitationConfig | None = None
     """Learning from an expert before RL (behaviour cloning, DAgger; :mod:`training.imitation`)."""
 
@@ -256,7 +257,7 @@ class TrainSpec:
         imitation = hp.pop("imitation", None)
         if imitation is not None:
             imitation = ImitationConfig.from_dict(imitation)
-            imitation.memory = memory is not None
+            imitation.memory = memory
             if base is not None:
                 raise ValueError("imitation: not with a residual agent")
             if algo != "ppo":
@@ -304,7 +305,7 @@ def make_env(spec: TrainSpec, n_envs: int, seed: int | None, backend: str = "nat
             venv = ResidualVecEnv(venv, venv.config, spec.residual, spec.residual_scale)
         venv = VecMonitor(venv)
         if spec.memory is not None:
-            venv = FirstObservationVecEnv(venv)
+            venv = MemoryVecEnv(venv, spec.memory)
     else:
         if spec.memory is not None:
             raise ValueError(f"memory: only with the native vec env, not {backend!r}")
@@ -345,7 +346,7 @@ def make_eval_env(spec: TrainSpec, episodes: int, seed: int = EVAL_SEED) -> VecE
         venv = ResidualVecEnv(venv, venv.config, spec.residual, spec.residual_scale)
     venv = VecMonitor(venv)
     if spec.memory is not None:
-        venv = FirstObservationVecEnv(venv)
+        venv = MemoryVecEnv(venv, spec.memory)
     if spec.normalize is not None:
         venv = VecNormalize(venv, training=False, norm_reward=False, **_obs_norm(spec))
     return venv
@@ -517,6 +518,8 @@ def _imitate(
         spec.env_id, spec.env_kwargs, label, cfg.episodes, cfg.seed, memory=cfg.memory,
         noise_std=cfg.noise_std, progress=progress,
     )  # fmt: skip
+    if cfg.drop_failed:
+        demos = clean_expert_rollouts(demos, stats)
     demos.metadata["expert"] = cfg.expert
     vn = model.get_vec_normalize_env()
     norm = None

@@ -24,7 +24,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 )
 
 import cmg_gym  # noqa: F401  (registers the env ids)
-from training.memory import memory_space, with_first_observation
+from training.memory import Memory
 
 ENV_ID = "CMGSlew-v0"
 """The default env id (every cmg-gym env id with a native batched twin works)."""
@@ -133,28 +133,29 @@ class SB3VecEnv(VecEnv):
         return [None for _ in range(self.num_envs)]
 
 
-class FirstObservationVecEnv(VecEnvWrapper):
-    """Observations ``[obs, first_obs]``: each env's current observation beside the first one
-    of its episode (the training env of :class:`training.memory.FirstObservationPolicy`).
-    ``terminal_observation`` infos get the ended episode's first observation."""
+class MemoryVecEnv(VecEnvWrapper):
+    """Observations as a :class:`training.memory.Memory` of ``kind`` gives them to the
+    network (the training env of :class:`training.memory.MemoryPolicy`); a
+    ``terminal_observation`` info is the ended episode's input at its last step."""
 
-    def __init__(self, venv: VecEnv) -> None:
-        super().__init__(venv, observation_space=memory_space(venv.observation_space))
-        self.first: np.ndarray | None = None
+    def __init__(self, venv: VecEnv, kind: str) -> None:
+        self.memory = Memory(kind)
+        super().__init__(venv, observation_space=self.memory.space(venv.observation_space))
+        self.state: np.ndarray | None = None
 
     def reset(self) -> np.ndarray:
-        obs = self.venv.reset()
-        self.first = np.array(obs, dtype=np.float32)
-        return with_first_observation(obs, self.first)
+        self.state = self.memory.start(self.venv.reset())
+        return self.memory.input(self.state)
 
     def step_wait(self) -> VecEnvStepReturn:
         obs, rewards, dones, infos = self.venv.step_wait()
-        assert self.first is not None, "step before reset"
-        for i in np.flatnonzero(dones):
-            if "terminal_observation" in infos[i]:
-                infos[i]["terminal_observation"] = with_first_observation(
-                    infos[i]["terminal_observation"], self.first[i]
-                )
+        assert self.state is not None, "step before reset"
+        ended = np.flatnonzero(dones)
+        if ended.size:
+            last = np.stack([infos[i]["terminal_observation"] for i in ended])
+            final = self.memory.update(self.state[ended], last, np.zeros(ended.size, bool))
+            for j, i in enumerate(ended):
+                infos[i]["terminal_observation"] = self.memory.input(final[j : j + 1])[0]
         # SB3 autoresets: where an episode ended, obs is the next episode's first
-        self.first[dones] = obs[dones]
-        return with_first_observation(obs, self.first), rewards, dones, infos
+        self.state = self.memory.update(self.state, obs, dones)
+        return self.memory.input(self.state), rewards, dones, infos

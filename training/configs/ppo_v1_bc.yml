@@ -20,7 +20,7 @@ CMGSlew-v1:
   target_kl: 0.02
   ent_coef: 0.0
   max_grad_norm: 0.5
-  policy_kwargs: "dict(net_arch=dict(pi=[256, 256], vf=[256, 256]), log_std_init=-2.0)"
+  policy_kwargs: "dict(net_arch=dict(pi=[256, 256], vf=[256, 256]), log_std_init=-5.0)"
   memory: first_observation
   imitation:
     expert: reference
