@@ -6,7 +6,7 @@ action checks, and reading observations. The step outcome (rewards, episode ends
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -15,7 +15,7 @@ import numpy as np
 from cmg_gym import kernel, tasks
 from cmg_gym import layout as L
 from cmg_gym.params import CMGCluster, Integrator, Spacecraft, real_array, real_number
-from cmg_gym.scenarios import InitialCondition, ScenarioSettings, get_scenario
+from cmg_gym.scenarios import BATCH_SAMPLERS, ScenarioSettings, get_scenario
 
 OBS_LOW = np.array([-1.0] * 4 + [-1.0] * 3 + [-1.0] * 8 + [0.0] + [0.0, 0.0], dtype=np.float32)
 """Observation lower bounds before the rate entries are filled in."""
@@ -310,20 +310,26 @@ class SlewConfig:
             out[key] = arr
         return out
 
-    def initial_condition(
-        self, rng: np.random.Generator, options: dict[str, np.ndarray] | None = None
-    ) -> InitialCondition:
-        """The scenario's draw from ``rng``, with reset ``options`` (one env's, already
-        checked by :meth:`check_reset_options`) replacing the parts they name.
-        Quaternions are renormalized by :func:`pack_states`."""
-        ic = get_scenario(self.scenario)(rng, self.settings, self.cluster)
-        if not options:
-            return ic
-        values = {k: getattr(ic, k) for k in RESET_OPTION_KEYS}
-        for key in RESET_OPTION_KEYS:
-            if key in options:
-                values[key] = np.array(options[key], dtype=np.float64)
-        return InitialCondition(**values)
+    def initial_states(
+        self,
+        rngs: Sequence[np.random.Generator],
+        options: dict[str, np.ndarray] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The scenario's draws for one env per generator of ``rngs``, in one batched pass
+        (:data:`cmg_gym.scenarios.BATCH_SAMPLERS`), with reset ``options`` (already checked
+        by :meth:`check_reset_options`; each of shape ``(k,)`` for every env or ``(len(rngs),
+        k)``, row j for env j) replacing the parts they name. Returns the packed states
+        ``[q, omega, sigma]`` ``(len(rngs), 11)`` and target quaternions ``(len(rngs), 4)``,
+        quaternions renormalized (:func:`normalize_quaternions`)."""
+        x, qt = BATCH_SAMPLERS[self.scenario](rngs, self.settings, self.cluster)
+        if options:
+            for key, cols in (("quaternion", L.Q), ("omega", L.OMEGA), ("gimbal_angles", L.SIGMA)):
+                if key in options:
+                    x[:, cols] = options[key]
+            if "target_quaternion" in options:
+                qt[:] = options["target_quaternion"]
+        normalize_quaternions(x[:, L.Q])
+        return x, qt
 
 
 @dataclass(frozen=True, eq=False)
@@ -396,15 +402,14 @@ class ConfigProperties:
         return self.config.cluster.max_gimbal_rate
 
 
-def pack_states(ics: list[InitialCondition]) -> tuple[np.ndarray, np.ndarray]:
-    """The kernel's packed states ``[q, omega, sigma]`` ``(k, 11)`` and target quaternions
-    ``(k, 4)`` of initial conditions, quaternions renormalized (one code path for both
-    envs, so their states agree to the bit)."""
-    x = np.array([np.concatenate([ic.quaternion, ic.omega, ic.gimbal_angles]) for ic in ics])
-    q = x[:, L.Q]
-    q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
-    qt = np.array([ic.target_quaternion for ic in ics], dtype=np.float64)
-    return x, qt
+def normalize_quaternions(q: np.ndarray) -> None:
+    """Divide each quaternion row of ``q`` ``(k, 4)`` by its norm, in place.
+
+    The squared norm is summed as ``(q0^2 + q2^2) + (q1^2 + q3^2)``, written out: the
+    order in which numpy's einsum summed it here (AVX2), which the recorded digests
+    hold; einsum's own order depends on the machine's vector width."""
+    sq = q * q
+    q /= np.sqrt((sq[:, 0] + sq[:, 2]) + (sq[:, 1] + sq[:, 3]))[:, None]
 
 
 def check_actions(actions: Any, shape: tuple[int, ...]) -> np.ndarray:

@@ -20,9 +20,8 @@ import numpy as np
 from cmg_gym import kernel as K
 from cmg_gym import layout as L
 from cmg_gym import transition
-from cmg_gym.config import SlewConfig, pack_states
+from cmg_gym.config import SlewConfig
 from cmg_gym.kernel import NO_TORQUE
-from cmg_gym.scenarios import InitialCondition
 from cmg_gym.tasks import TaskState
 
 
@@ -54,12 +53,12 @@ class SlewBatch:
         self.single_steps = 0
 
     def reset(
-        self, idx: np.ndarray, ics: list[InitialCondition], rngs: list[np.random.Generator]
+        self, idx: np.ndarray, x: np.ndarray, qt: np.ndarray, rngs: list[np.random.Generator]
     ) -> None:
-        """Start new episodes in envs ``idx`` from initial conditions ``ics`` (one each);
-        task features draw their episode from ``rngs[i]`` after the scenario did."""
+        """Start new episodes in envs ``idx`` from packed initial states ``x`` ``(k, 11)`` and
+        targets ``qt`` ``(k, 4)`` (:meth:`cmg_gym.config.SlewConfig.initial_states`); task
+        features draw their episode from ``rngs[i]`` after the scenario did."""
         cfg = self.config
-        x, qt = pack_states(ics)
         n = len(idx)
         model = self._model
         if self.task is not None:

@@ -206,9 +206,9 @@ class CMGSlewEnv(ConfigProperties, gym.Env):
         checked = self.config.check_reset_options(options)
         check_seed(seed)
         super().reset(seed=seed)
-        ic = self.config.initial_condition(self.np_random, checked)
+        x, qt = self.config.initial_states([self.np_random], checked)
         batch = self._batch
-        batch.reset(_ROW0, [ic], [self.np_random])
+        batch.reset(_ROW0, x, qt, [self.np_random])
         self._started = True
         if self.render_mode == "human":
             self.render()

@@ -22,7 +22,7 @@ gives up on the runtime alias checks). Scalar loops only copy between the caller
 ``(N, k)`` arrays and ``W``. A short last group is padded with copies of its last
 env, so every env, N = 1 included, runs the same vector instructions and results
 do not depend on N. The sines and cosines use a branch-free Cody-Waite reduction
-and fdlibm's polynomials (:func:`_sincos`) since libm calls do not vectorize.
+and fdlibm's polynomials (:func:`sincos`) since libm calls do not vectorize.
 """
 
 from __future__ import annotations
@@ -115,7 +115,7 @@ _AT9, _AT10 = -3.65315727442169155270e-02, 1.62858201153657823623e-02
 
 
 @njit(cache=True, error_model="numpy")
-def _sincos(x):
+def sincos(x):
     """(sin x, cos x) to ~1 ulp for finite |x| <= ``_SINCOS_LIMIT`` (NaN gives NaN; the
     kernel hands larger angles, inf included, to libm), without branches or calls.
 
@@ -136,8 +136,8 @@ def _sincos(x):
 
 
 @njit(cache=True, error_model="numpy")
-def _atan2_nonneg(y, x):
-    """atan2(y, x) for y >= 0, x >= 0 (not both 0) to ~1 ulp, branch-free (see :func:`_sincos`)."""
+def atan2_nonneg(y, x):
+    """atan2(y, x) for y >= 0, x >= 0 (not both 0) to ~1 ulp, branch-free (see :func:`sincos`)."""
     u = min(x, y) / max(x, y)
     high = u > 0.41421356237309504880  # tan(pi/8): reduce by atan(u) = pi/4 + atan((u-1)/(u+1))
     t = (u - 1.0) / (u + 1.0) if high else u
@@ -245,17 +245,17 @@ def _prepare(W, g, hh, max_rate):
             W[g, _W_ACTION + k, j] = a
             r = a * max_rate
             W[g, _W_RATE + k, j] = r
-            s, c = _sincos(W[g, _W_SIGMA + k, j])
+            s, c = sincos(W[g, _W_SIGMA + k, j])
             W[g, _W_SIN + k, j] = s
             W[g, _W_COS + k, j] = c
-            s, c = _sincos(hh * r)
+            s, c = sincos(hh * r)
             W[g, _W_SIN_PHI + k, j] = s
             W[g, _W_COS_PHI + k, j] = c
 
 
 @njit(cache=True, error_model="numpy")
 def _prepare_fixup(W, g, hh):
-    """Redo with libm the sin/cos of angles too large for :func:`_sincos`'s reduction
+    """Redo with libm the sin/cos of angles too large for :func:`sincos`'s reduction
     (a scalar loop, run only for groups that hold such an angle)."""
     for j in range(LANES):
         for k in range(4):
@@ -368,7 +368,7 @@ def _derived(W, g, p):
         sign = -1.0 if e0 < 0.0 else 1.0
         e0, e1, e2, e3 = sign * e0, sign * e1, sign * e2, sign * e3
         # 2 atan2(|v|, s) stays accurate near zero error, where acos loses digits
-        angle = 2.0 * _atan2_nonneg(math.sqrt(e1 * e1 + e2 * e2 + e3 * e3), e0)
+        angle = 2.0 * atan2_nonneg(math.sqrt(e1 * e1 + e2 * e2 + e3 * e3), e0)
         lx, ly, lz = _body_momentum(w1, w2, w3, hx, hy, hz, J)
         # R^T l with R = dcm(q), Eq. (2)
         hix = (
@@ -420,7 +420,7 @@ def _block(lo, hi, x, actions, q_target, time, torque, substeps, phys, p, x_out,
     nonfinite = 0
     for g in range(ngroups):
         # Copy in (scalar); a short last group repeats its last env.
-        large = big_rate  # an angle too large for _sincos's reduction
+        large = big_rate  # an angle too large for sincos's reduction
         for j in range(LANES):
             i = min(lo + g * LANES + j, hi - 1)
             for k in range(STATE_SIZE):

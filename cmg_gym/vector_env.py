@@ -120,17 +120,12 @@ class CMGSlewVectorEnv(ConfigProperties, VectorEnv):
         assert self._rngs is not None
         if len(idx) == 0:  # e.g. an all-False reset_mask
             return
-        rows = None
         if options:
-            rows = [
-                {k: (v[i] if v.ndim == 2 else v) for k, v in options.items() if k != "reset_mask"}
-                for i in idx
-            ]
-        ics = [
-            self.config.initial_condition(self._rngs[i], None if rows is None else rows[j])
-            for j, i in enumerate(idx)
-        ]
-        self._batch.reset(idx, ics, self._rngs)
+            options = {
+                k: (v[idx] if v.ndim == 2 else v) for k, v in options.items() if k != "reset_mask"
+            }
+        x, qt = self.config.initial_states([self._rngs[i] for i in idx], options)
+        self._batch.reset(idx, x, qt, self._rngs)
 
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None

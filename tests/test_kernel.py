@@ -15,8 +15,8 @@ CFG = SlewConfig()
 SC = CFG.spacecraft
 
 
-def _sincos_many(x: np.ndarray) -> np.ndarray:
-    return np.array([K._sincos(float(v)) for v in x])
+def sincos_many(x: np.ndarray) -> np.ndarray:
+    return np.array([K.sincos(float(v)) for v in x])
 
 
 def test_sincos_matches_numpy_to_an_ulp_or_two() -> None:
@@ -32,20 +32,20 @@ def test_sincos_matches_numpy_to_an_ulp_or_two() -> None:
             [0.0, -0.0, np.pi / 4, -np.pi / 4, 3 * np.pi / 4],
         ]
     )
-    sc = _sincos_many(x)
+    sc = sincos_many(x)
     assert np.max(np.abs(sc[:, 0] - np.sin(x))) <= 2.3e-16
     assert np.max(np.abs(sc[:, 1] - np.cos(x))) <= 2.3e-16
     # small angles keep their relative accuracy (sin x ~ x)
     tiny = np.logspace(-300, -3, 200) * rng.choice([-1, 1], 200)
-    sct = _sincos_many(tiny)
+    sct = sincos_many(tiny)
     np.testing.assert_allclose(sct[:, 0], np.sin(tiny), rtol=2.3e-16, atol=0)
     np.testing.assert_array_equal(sct[:1, 1], [1.0])
 
 
 def test_non_finite_values_propagate() -> None:
-    assert all(np.isnan(K._sincos(np.nan)))
+    assert all(np.isnan(K.sincos(np.nan)))
     for y, x in ((np.nan, 1.0), (1.0, np.nan), (0.0, np.nan), (np.nan, np.nan)):
-        assert np.isnan(K._atan2_nonneg(y, x))
+        assert np.isnan(K.atan2_nonneg(y, x))
     # a NaN attitude shows in the error angle and the reward; an inf gimbal angle goes
     # to libm (beyond the fast reduction) and gives NaN momentum
     x, _, qt, time = _batch(3)
@@ -61,11 +61,11 @@ def test_atan2_nonneg_matches_numpy() -> None:
     rng = np.random.default_rng(1)
     y = np.concatenate([rng.uniform(0, 1, 3000), [0.0, 1.0, 1.0, 1e-300, 0.5, 1.0]])
     x = np.concatenate([rng.uniform(0, 1, 3000), [1.0, 0.0, 1.0, 1.0, 0.5 * (1 + 1e-16), 1e-300]])
-    got = np.array([K._atan2_nonneg(float(a), float(b)) for a, b in zip(y, x, strict=True)])
+    got = np.array([K.atan2_nonneg(float(a), float(b)) for a, b in zip(y, x, strict=True)])
     np.testing.assert_allclose(got, np.arctan2(y, x), rtol=4.5e-16, atol=0)
     # near zero, where the attitude error angle needs its digits
     small = np.logspace(-12, -1, 100)
-    got = np.array([K._atan2_nonneg(float(a), 1.0) for a in small])
+    got = np.array([K.atan2_nonneg(float(a), 1.0) for a in small])
     np.testing.assert_allclose(got, np.arctan(small), rtol=2.3e-16, atol=0)
 
 

@@ -1,8 +1,8 @@
 """Registered env ids keep their behaviour: CMGSlew-v0 against digests recorded at commit
 c8fd78c (tests/data/v0_digest.json), CMGSlew-v1 and CMGSteering-v0 (and v0 with task
 features) against digests recorded at commit 90792fe (tests/data/env_digest.json).
-Regenerate only for a deliberate new version (tests/v0_digest.py says what was re-recorded
-and why)."""
+Regenerate only for a deliberate new version; tests/v0_digest.py says what was re-recorded
+once and why (the random scenario's CPU-dependent sampler, made portable)."""
 
 from __future__ import annotations
 

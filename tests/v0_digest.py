@@ -9,6 +9,19 @@ and CMGSteering-v0 on every case, CMGSlew-v0 with each task feature), recorded a
 Covered: every scenario, the single env and the batched env (both autoreset modes,
 episodes running into the next), random actions, the termination option, each task
 feature.
+
+Re-recorded once, deliberately (issue 17): every case that resets to the ``"random"``
+scenario (v0's ``random`` and ``terminate``; the ``random``, ``terminate`` and
+``features_random`` cases of env_digest.json). Its sampler of zero-momentum gimbal
+angles used numpy's sin/cos and LAPACK's solve, whose bits depend on the CPU (numpy's
+float64 sin uses SVML on AVX-512 machines, libm elsewhere): the digests recorded at
+c8fd78c did not reproduce on an AVX2 machine at all. The sampler is now compiled with
+the kernel's own sin/cos and an explicit 3x3 solve (:mod:`cmg_gym.scenarios`): the same
+draws and the same algorithm, the initial gimbal angles moved by rounding carried through
+the Newton iteration (over 10^4 seeds: median 1e-15 rad, 99th percentile 3e-11 rad,
+largest 1.2e-6 rad; one seed in 10^4 accepts another candidate;
+``tests/test_scenarios.py`` compares it with the numpy reference), the rest of those
+episodes unchanged. Every other digest stayed as recorded.
 """
 
 from __future__ import annotations
