@@ -363,6 +363,26 @@ class SlewConfigV1(SlewConfig):
             ("smoothness_weight", True),
         ):
             object.__setattr__(self, name, _positive(name, getattr(self, name), allow_zero=zero))
+        # cmg_gym.kernel_v1's parameters, computed as cmg_gym.transition's reference does
+        p = np.empty(L.V1_PARAM_SIZE)
+        p[L.V1_ATT_SCALE] = math.radians(self.attitude_scale_deg)
+        p[L.V1_ATT_DEN] = math.log1p(math.pi / p[L.V1_ATT_SCALE])
+        p[L.V1_RATE_SCALE], p[L.V1_OMEGA_BOUND] = self.body_rate_scale, self.omega_bound
+        p[L.V1_RATE_DEN] = math.log1p(self.omega_bound / self.body_rate_scale)
+        p[L.V1_RET_SCALE] = math.radians(self.gimbal_return_scale_deg)
+        p[L.V1_RET_DEN] = math.log1p(2.0 * math.pi / p[L.V1_RET_SCALE])
+        p[L.V1_C_ATT] = -self.attitude_weight * 0.5
+        p[L.V1_C_RATE] = -self.body_rate_weight
+        p[L.V1_C_SING] = -self.singularity_weight * self.singularity_threshold
+        p[L.V1_M_S] = self.singularity_threshold
+        p[L.V1_C_RETURN] = -self.gimbal_return_weight * 0.5
+        p[L.V1_C_EFFORT] = -self.effort_weight
+        p[L.V1_C_SMOOTH] = -self.smoothness_weight * 0.25
+        threshold = self.terminate_on_singularity
+        p[L.V1_THRESHOLD] = math.nan if threshold is None else threshold
+        p[L.V1_PENALTY] = -self.singularity_penalty
+        p.setflags(write=False)
+        object.__setattr__(self, "v1_params", p)
 
     @property
     def observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:

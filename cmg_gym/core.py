@@ -72,8 +72,10 @@ class SlewBatch:
         if cfg.version == 1:
             self.sigma0[idx] = x[:, L.SIGMA]
             self.previous_action[idx] = 0.0
-            f = transition.v1_features(cfg, y_seen, x[:, L.SIGMA])
-            obs = transition.v1_observation(cfg, y_seen, obs, f, np.zeros((n, 4)))
+            zeros = np.zeros((n, 4))
+            obs = transition.v1_step(
+                cfg, y, obs, x[:, L.SIGMA], zeros, zeros, 0, None if y_seen is y else y_seen
+            )[0]
         self.x[idx], self.q_target[idx], self.steps[idx] = x, qt, 0
         self.single_steps = int(self.steps[0])  # steps of env 0 as an int (the single env's)
         # Copy on write: earlier observations and infos handed out are views of these.
@@ -117,18 +119,10 @@ class SlewBatch:
             task.commit(applied)
             y_seen, obs = task.sense(y, obs, steps)
         if cfg.version == 1:
-            a = np.clip(applied, -1.0, 1.0).astype(np.float64)
-            f = transition.v1_features(cfg, y, self.sigma0)
-            out = transition.v1_outcome(cfg, y, f, steps, a, self.previous_action)
-            if y_seen is not y:
-                f = transition.v1_features(cfg, y_seen, self.sigma0)
-            obs = transition.v1_observation(cfg, y_seen, obs, f, a)
-            self.previous_action = a
-            if single:
-                out = transition.Outcome(
-                    out.reward[0], out.terminated[0], out.truncated[0],
-                    {k: v[0] for k, v in out.reward_terms.items()},
-                )  # fmt: skip
+            obs, out, self.previous_action = transition.v1_step(
+                cfg, y, obs, self.sigma0, applied, self.previous_action, steps,
+                None if y_seen is y else y_seen, single,
+            )  # fmt: skip
         elif single:
             # the same rules on the one row: scalars, without the cost of (1,)-arrays
             out = transition.outcome(cfg, y[0], int(steps[0]))

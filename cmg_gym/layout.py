@@ -118,3 +118,19 @@ PHYS_H = 18
 PHYS_COS_DELTA, PHYS_SIN_DELTA = 19, 20
 """cos and sin of the pyramid angle."""
 PHYS_SIZE = 21
+
+# -- CMGSlew-v1 parameters (built by cmg_gym.config.SlewConfigV1, read by cmg_gym.kernel_v1) --
+V1_ATT_SCALE, V1_ATT_DEN = 0, 1
+"""``attitude_scale`` (rad) and ``log1p(pi / attitude_scale)``."""
+V1_RATE_SCALE, V1_OMEGA_BOUND, V1_RATE_DEN = 2, 3, 4
+"""``body_rate_scale``, ``omega_bound`` (rad/s) and ``log1p(omega_bound / body_rate_scale)``."""
+V1_RET_SCALE, V1_RET_DEN = 5, 6
+"""``gimbal_return_scale`` (rad) and ``log1p(2 pi / gimbal_return_scale)``."""
+V1_C_ATT, V1_C_RATE, V1_C_SING, V1_M_S = 7, 8, 9, 10
+"""The terms' coefficients: ``-attitude_weight / 2``, ``-body_rate_weight``,
+``-singularity_weight * m_s``, and ``m_s``."""
+V1_C_RETURN, V1_C_EFFORT, V1_C_SMOOTH = 11, 12, 13
+"""``-gimbal_return_weight / 2``, ``-effort_weight``, ``-smoothness_weight / 4``."""
+V1_THRESHOLD, V1_PENALTY = 14, 15
+"""``terminate_on_singularity`` (NaN for none) and ``-singularity_penalty``."""
+V1_PARAM_SIZE = 16

@@ -25,12 +25,14 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from cmg_gym import kernel_v1
 from cmg_gym import layout as L
 from cmg_gym.config import SlewConfig
 
 _DEG = 180.0 / math.pi  # the constant of math.degrees and np.degrees (same bits)
 _TERMS = tuple(enumerate(L.REWARD_TERM_NAMES, start=L.REWARD_TERMS.start))
 _N0, _N1, _N2, _N3 = L.REWARD_TERM_NAMES  # (a literal dict of them is 3x cheaper than zip)
+_NO_OBS = np.empty((0, L.OBS_SIZE), dtype=np.float32)
 
 
 class Outcome(NamedTuple):
@@ -90,10 +92,9 @@ def reset_terms(
     action (v1: with ``sigma0`` the initial gimbal angles ``(N, 4)``, so the gimbal
     offset is 0), and a zero ``termination`` term where that term exists."""
     if config.version == 1:
-        n = y.shape[0]
-        zeros = np.zeros((n, 4))
-        f = v1_features(config, y, y[:, L.SIGMA] if sigma0 is None else sigma0)
-        terms = v1_outcome(config, y, f, 0, zeros, zeros).reward_terms
+        zeros = np.zeros((y.shape[0], 4))
+        sigma0 = y[:, L.SIGMA] if sigma0 is None else sigma0
+        terms = v1_step(config, y, _NO_OBS, sigma0, zeros, zeros, 0)[1].reward_terms
     else:
         terms = {name: y[..., col] for col, name in _TERMS}
     if config.terminate_on_singularity is not None:
@@ -138,6 +139,8 @@ def info(y: np.ndarray, time: Any, reward_terms: dict[str, np.ndarray]) -> dict[
 
 V1_TERM_NAMES = ("attitude", "body_rate", "singularity", "gimbal_return", "effort", "smoothness")
 """The v1 reward terms, each <= 0 (the env docstring gives their formulas)."""
+_V1_NAMES = V1_TERM_NAMES
+_V1_NAMES_TERMINATION = (*V1_TERM_NAMES, "termination")
 
 
 def _log_scale(x: np.ndarray, scale: float, top: float) -> np.ndarray:
@@ -150,6 +153,50 @@ def _log_scale(x: np.ndarray, scale: float, top: float) -> np.ndarray:
 def wrap_angle(angle: np.ndarray) -> np.ndarray:
     """Angles wrapped to [-pi, pi)."""
     return np.mod(angle + math.pi, 2.0 * math.pi) - math.pi
+
+
+def v1_step(
+    config: Any,
+    y: np.ndarray,
+    obs0: np.ndarray,
+    sigma0: np.ndarray,
+    action: np.ndarray,
+    previous_action: np.ndarray,
+    steps: Any,
+    y_seen: np.ndarray | None = None,
+    single: bool = False,
+) -> tuple[np.ndarray, Outcome, np.ndarray]:
+    """``(observation, outcome, clipped action)`` of CMGSlew-v1 for kernel output ``y``
+    ``(N, 32)`` in one compiled call (:func:`cmg_gym.kernel_v1.rows`): the same bits as
+    :func:`v1_features`, :func:`v1_observation` and :func:`v1_outcome` with the action
+    clipped to [-1, 1] (``tests/test_v1.py``).
+
+    ``obs0``: the kernel's v0 observations ``(N, 18)`` float32 (ignored, and the
+    observation left unset, if it has no rows: for the reward terms alone);
+    ``sigma0``: the episodes' initial gimbal angles; ``action``: the step's rates
+    ``(N, 4)``; ``previous_action``: the previous step's clipped action; ``steps``
+    ``(N,)`` or an int; ``y_seen``: the measured rows the observation is made of, if
+    they are not ``y``; ``single``: one row, the outcome as Python scalars (the single
+    env's).
+    """
+    n = y.shape[0]
+    obs = np.empty((n if len(obs0) else 0, L.OBS_V1.size), dtype=np.float32)
+    terms = np.empty((n, kernel_v1.V1_TERMS))
+    reward = np.empty(n)
+    applied = np.empty((n, 4))
+    terminated = kernel_v1.rows(
+        y, y if y_seen is None else y_seen, y_seen is not None, obs0,
+        np.ascontiguousarray(sigma0), action, previous_action, config.v1_params, obs, terms,
+        reward, applied,
+    )  # fmt: skip
+    names = _V1_NAMES if config.terminate_on_singularity is None else _V1_NAMES_TERMINATION
+    if single:
+        out = (float(reward[0]), bool(terminated[0]), int(steps[0]) >= config.max_steps,
+               dict(zip(names, terms[0, : len(names)].tolist(), strict=True)))  # fmt: skip
+        return obs, tuple.__new__(Outcome, out), applied
+    reward_terms = {name: terms[:, j] for j, name in enumerate(names)}
+    truncated = np.asarray(steps) >= config.max_steps
+    return obs, Outcome(reward, terminated, truncated, reward_terms), applied
 
 
 class V1Features(NamedTuple):

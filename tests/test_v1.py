@@ -218,3 +218,74 @@ def test_steering_env_torque_is_the_laws_for_any_action() -> None:
         if term or trunc:
             break
     assert checked > 100
+
+
+def _random_rows(rng: np.random.Generator, n: int, cfg: SlewConfigV1) -> tuple[np.ndarray, ...]:
+    """Kernel output rows at random states: attitudes and targets anywhere (exactly on
+    target too), body rates from 0 past the observation bound, gimbal angles far from the
+    start, and m down to singular states."""
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    qt = rng.normal(size=(n, 4))
+    qt /= np.linalg.norm(qt, axis=1, keepdims=True)
+    qt[: n // 8] = q[: n // 8]  # zero error
+    omega = rng.normal(size=(n, 3)) * 10.0 ** rng.uniform(-8, 0.5, (n, 1))
+    omega[n // 8 : n // 4] = 0.0  # at rest
+    sigma = rng.uniform(-30, 30, (n, 4))
+    sigma[-n // 8 :] = [-np.pi / 2, 0, np.pi / 2, 0]  # the elliptic singular state, m = 0
+    x = np.concatenate([q, omega, sigma], axis=1)
+    y, obs = K.measure(x, qt, rng.uniform(0, 200, n), model=cfg.kernel_model)
+    sigma0 = rng.uniform(-np.pi, np.pi, (n, 4))
+    sigma0[: n // 16] = sigma[: n // 16]  # back home
+    return y, obs, sigma0
+
+
+@pytest.mark.parametrize("terminate", [None, 0.2])
+def test_compiled_v1_step_equals_the_numpy_reference(terminate: float | None) -> None:
+    # bit for bit where numpy's log1p is libm's, as on this project's machines (numpy
+    # takes SVML's on AVX-512 machines: then to an ulp of the features)
+    cfg = SlewConfigV1(terminate_on_singularity=terminate, smoothness_weight=0.3)
+    rng = np.random.default_rng(7)
+    n = 4000
+    y, obs0, sigma0 = _random_rows(rng, n, cfg)
+    # the measured rows: the truth moved (a different row of the same kind)
+    y_seen = np.roll(y, 1, axis=0)
+    probe = np.abs(y[:, L.ERR_ANGLE]) * 1e3
+    libm = np.array_equal(np.log1p(probe), np.array([math.log1p(v) for v in probe]))
+    check = np.testing.assert_array_equal if libm else (
+        lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-15, atol=1e-15)
+    )  # fmt: skip
+    action = rng.uniform(-1.5, 1.5, (n, 4)).astype(np.float32)  # out of range on purpose
+    previous = np.clip(rng.uniform(-1.5, 1.5, (n, 4)), -1, 1)
+    steps = rng.integers(0, cfg.max_steps + 2, n)
+    obs, out, applied = transition.v1_step(cfg, y, obs0, sigma0, action, previous, steps, y_seen)
+    a = np.clip(action, -1.0, 1.0).astype(np.float64)
+    np.testing.assert_array_equal(applied, a)
+    f = transition.v1_features(cfg, y, sigma0)
+    ref = transition.v1_outcome(cfg, y, f, steps, a, previous)
+    check(out.reward, ref.reward)
+    np.testing.assert_array_equal(out.terminated, ref.terminated)
+    np.testing.assert_array_equal(out.truncated, ref.truncated)
+    assert list(out.reward_terms) == list(ref.reward_terms)
+    for name, v in ref.reward_terms.items():
+        check(out.reward_terms[name], v)
+    ref_obs = transition.v1_observation(cfg, y_seen, obs0, transition.v1_features(
+        cfg, y_seen, sigma0), a)  # fmt: skip
+    check(obs, ref_obs)
+    # the cases the states were drawn for are there: terminal steps, rest, zero error, home
+    assert out.truncated.any() and (~out.truncated).any()
+    if terminate is not None:
+        assert out.terminated.any() and (~out.terminated).any()
+        assert (out.reward_terms["termination"] < 0).any()
+    assert (out.reward_terms["body_rate"] == 0).any() and (out.reward_terms["attitude"] == 0).any()
+    assert (out.reward_terms["gimbal_return"] == 0).any()
+    assert np.abs(obs[:, L.OBS_SIZE :]).max() == 1.0
+    # without measured rows the observation is made of the truth
+    obs_true, _, _ = transition.v1_step(cfg, y, obs0, sigma0, action, previous, steps)
+    check(obs_true, transition.v1_observation(cfg, y, obs0, f, a))
+    # one row as the single env takes it: Python scalars, the same values
+    _, one, _ = transition.v1_step(
+        cfg, y[:1], obs0[:1], sigma0[:1], action[:1], previous[:1], steps[:1], single=True
+    )
+    assert isinstance(one.reward, float) and one.reward == out.reward[0]
+    assert one.reward_terms == {k: v[0] for k, v in out.reward_terms.items()}

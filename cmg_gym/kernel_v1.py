@@ -1,0 +1,155 @@
+"""CMGSlew-v1's features, observation and outcome, compiled over the kernel's output rows.
+
+:func:`rows` is the compiled form of :func:`cmg_gym.transition.v1_features`,
+:func:`~cmg_gym.transition.v1_observation` and :func:`~cmg_gym.transition.v1_outcome`
+(the numpy reference it is tested against, bit for bit): one call after the kernel's,
+instead of some forty numpy calls on rows of four, which cost eight times the step at
+one env. The arithmetic is the reference's, operation for operation and in the same
+order (numpy sums along a row from its first entry: ``(a0 + a1) + a2``; ``mean`` is
+that sum divided by the count; ``mod`` is Python's float ``%``), so the bits are the
+same. ``log1p`` is libm's (glibc) here and in numpy on this project's machines; numpy
+takes SVML's on AVX-512 machines, where the compiled path keeps libm's and so the
+recorded digests.
+
+The parameters are one float vector (:data:`cmg_gym.layout.V1_PARAM_SIZE` entries, built
+by :class:`cmg_gym.config.SlewConfigV1` as ``v1_params``), computed in Python as the
+reference computes them (``math.radians``, ``math.log1p``, the weights' signs).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from cmg_gym.layout import (
+    ERR_ANGLE,
+    ERR_Q,
+    MEASURE,
+    OBS_SIZE,
+    OBS_V1,
+    OMEGA,
+    SIGMA,
+    V1_ATT_DEN,
+    V1_ATT_SCALE,
+    V1_C_ATT,
+    V1_C_EFFORT,
+    V1_C_RATE,
+    V1_C_RETURN,
+    V1_C_SING,
+    V1_C_SMOOTH,
+    V1_M_S,
+    V1_OMEGA_BOUND,
+    V1_PENALTY,
+    V1_RATE_DEN,
+    V1_RATE_SCALE,
+    V1_RET_DEN,
+    V1_RET_SCALE,
+    V1_THRESHOLD,
+)
+
+V1_TERMS = 7
+"""Columns of :func:`rows`' ``terms``: the six v1 terms in
+:data:`cmg_gym.transition.V1_TERM_NAMES`'s order, then ``termination`` (0 without
+``terminate_on_singularity``)."""
+
+_E1, _W0, _S0, _ANGLE, _M = ERR_Q.start + 1, OMEGA.start, SIGMA.start, ERR_ANGLE, MEASURE
+_O_ERR, _O_RATE = OBS_V1.error_log.start, OBS_V1.rate_log.start
+_O_OFF, _O_PREV = OBS_V1.gimbal_offset.start, OBS_V1.previous_action.start
+_TWO_PI = 2.0 * math.pi
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _clip1(v):
+    """``np.clip(v, -1, 1)`` (NaN stays NaN)."""
+    return -1.0 if v < -1.0 else (1.0 if v > 1.0 else v)
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _features(y, i, sigma0, p, error_log, rate_log, offset):
+    """``v1_features`` of row ``i`` of ``y``: fills the direction features and the offset,
+    returns ``(theta, attitude_log, rate_log_norm, offset_log, offset_norm)``."""
+    theta = y[i, _ANGLE]
+    e1, e2, e3 = y[i, _E1], y[i, _E1 + 1], y[i, _E1 + 2]
+    ev_norm = math.sqrt((e1 * e1 + e2 * e2) + e3 * e3)
+    att = math.log1p(theta / p[V1_ATT_SCALE]) / p[V1_ATT_DEN]
+    # np.divide(..., where=norm > 0) leaves 0 elsewhere (NaN norms included)
+    big = ev_norm > 0.0
+    error_log[0] = (e1 / ev_norm if big else 0.0) * att
+    error_log[1] = (e2 / ev_norm if big else 0.0) * att
+    error_log[2] = (e3 / ev_norm if big else 0.0) * att
+    w1, w2, w3 = y[i, _W0], y[i, _W0 + 1], y[i, _W0 + 2]
+    w_len = math.sqrt((w1 * w1 + w2 * w2) + w3 * w3)
+    bound = p[V1_OMEGA_BOUND]
+    w_norm = bound if w_len > bound else w_len  # np.minimum (NaN stays NaN)
+    rate = math.log1p(w_norm / p[V1_RATE_SCALE]) / p[V1_RATE_DEN]
+    moving = w_norm > 0.0
+    rate_log[0] = (w1 / w_len if moving else 0.0) * rate
+    rate_log[1] = (w2 / w_len if moving else 0.0) * rate
+    rate_log[2] = (w3 / w_len if moving else 0.0) * rate
+    for k in range(4):
+        offset[k] = ((y[i, _S0 + k] - sigma0[i, k]) + math.pi) % _TWO_PI - math.pi
+    o = offset
+    off_norm = math.sqrt(((o[0] * o[0] + o[1] * o[1]) + o[2] * o[2]) + o[3] * o[3])
+    off = math.log1p(off_norm / p[V1_RET_SCALE]) / p[V1_RET_DEN]
+    return theta, att, rate, off, off_norm
+
+
+@njit(cache=True, error_model="numpy")
+def rows(y, y_seen, sensed, obs0, sigma0, action, previous, p, obs, terms, reward, applied):
+    """CMGSlew-v1 for every row of the kernel output ``y`` ``(N, 32)`` (the truth).
+
+    ``y_seen``: the measured rows the observation is made of (read only if ``sensed``;
+    else ``y`` is), ``obs0`` ``(N, 18)`` float32 the kernel's (measured) v0 observation,
+    ``sigma0`` ``(N, 4)`` the episodes' initial gimbal angles, ``action`` ``(N, 4)`` the
+    step's rates (float32 or float64, clipped here to [-1, 1]), ``previous`` ``(N, 4)``
+    the previous step's clipped action. Writes the v1 observation ``obs`` ``(N, 32)``
+    float32 (unless it has no rows: the reward terms alone), the reward terms ``terms``
+    ``(N, 7)`` (:data:`V1_TERMS`), ``reward`` ``(N,)`` and the clipped action ``applied``
+    ``(N, 4)`` float64; returns the terminated flags ``(N,)``.
+    """
+    n = y.shape[0]
+    terminated = np.zeros(n, dtype=np.bool_)
+    threshold = p[V1_THRESHOLD]
+    has_threshold = not math.isnan(threshold)
+    error_log, rate_log, offset = np.empty(3), np.empty(3), np.empty(4)
+    for i in range(n):
+        for k in range(4):
+            a = action[i, k]
+            applied[i, k] = -1.0 if a < -1.0 else (1.0 if a > 1.0 else float(a))
+        theta, att, rate, off, off_norm = _features(y, i, sigma0, p, error_log, rate_log, offset)
+        m = y[i, _M]
+        a0, a1, a2, a3 = applied[i, 0], applied[i, 1], applied[i, 2], applied[i, 3]
+        d0, d1, d2, d3 = (a0 - previous[i, 0], a1 - previous[i, 1],
+                          a2 - previous[i, 2], a3 - previous[i, 3])  # fmt: skip
+        t_att = p[V1_C_ATT] * (theta / math.pi + att)
+        t_rate = p[V1_C_RATE] * rate
+        m_pos = m if (m >= 0.0 or math.isnan(m)) else 0.0  # np.maximum(m, 0)
+        t_sing = p[V1_C_SING] / (m_pos + p[V1_M_S])
+        t_ret = p[V1_C_RETURN] * (off_norm / _TWO_PI + off)
+        t_eff = p[V1_C_EFFORT] * ((((a0 * a0 + a1 * a1) + a2 * a2) + a3 * a3) / 4.0)
+        t_smooth = p[V1_C_SMOOTH] * ((((d0 * d0 + d1 * d1) + d2 * d2) + d3 * d3) / 4.0)
+        # sum(terms.values()): from 0, in the terms' order
+        r = (((((0.0 + t_att) + t_rate) + t_sing) + t_ret) + t_eff) + t_smooth
+        penalty = 0.0
+        if has_threshold:
+            terminated[i] = m < threshold
+            penalty = p[V1_PENALTY] if terminated[i] else 0.0
+            r = r + penalty
+        terms[i, 0], terms[i, 1], terms[i, 2] = t_att, t_rate, t_sing
+        terms[i, 3], terms[i, 4], terms[i, 5], terms[i, 6] = t_ret, t_eff, t_smooth, penalty
+        reward[i] = r
+        if obs.shape[0] == 0:  # the reward terms alone
+            continue
+        if sensed:
+            _features(y_seen, i, sigma0, p, error_log, rate_log, offset)
+        for k in range(OBS_SIZE):
+            obs[i, k] = obs0[i, k]
+        for k in range(3):
+            obs[i, _O_ERR + k] = _clip1(np.float32(error_log[k]))
+            obs[i, _O_RATE + k] = _clip1(np.float32(rate_log[k]))
+        for k in range(4):
+            obs[i, _O_OFF + k] = _clip1(np.float32(offset[k] / math.pi))
+            obs[i, _O_PREV + k] = _clip1(np.float32(applied[i, k]))
+    return terminated
