@@ -12,13 +12,14 @@ where the gimbals go: away from singular states, and back to where they started.
 
 Both shells (:class:`CMGSteeringEnv`, :class:`CMGSteeringVectorEnv`) wrap the
 CMGSlew-v1 envs (same physics, same reward) and share :class:`SteeringLaw`'s batched
-functions, so sub-env ``i`` reset with ``seed + i`` is the single env with that seed.
+functions (compiled, row by row: :mod:`baselines.steering_kernel`), so sub-env ``i``
+reset with ``seed + i`` is the single env with that seed, bit for bit.
 Registered by ``import baselines``.
 """
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -26,6 +27,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from baselines import steering_kernel as SK
 from baselines.policies import RegulatorPolicy
 from baselines.steering import limit_gimbal_rates, pseudoinverse_rates
 from cmg_gym import physics
@@ -34,7 +36,7 @@ from cmg_gym.env import CMGSlewV1Env
 from cmg_gym.layout import OBS_V1
 from cmg_gym.vector_env import CMGSlewV1VectorEnv
 
-OBS_SIZE = OBS_V1.size + 13
+OBS_SIZE = SK.OBS_SIZE
 """The v1 observation, then ``n_hat`` (4), ``dm/ds`` along it (1), ``p / max_rate`` (4),
 ``tau / (h max_rate)`` (3), the previous null action (1)."""
 
@@ -50,31 +52,72 @@ learned nothing in 10 M steps: they drown what its null motion changes); the sin
 term is half its weight at ``m = 0.5`` (the margin a steering law is judged by), and the
 effort term is lighter (the law's own rates are in it). Any of them can be set."""
 
-GRADIENT_BOUND = 8.0
+GRADIENT_BOUND = SK.GRADIENT_BOUND
 """Bound of the observed directional derivative of ``m`` (its size stays below ~4)."""
 
 
-class SteeringCommand(NamedTuple):
-    """What the law commands at a batch of states, ``(N, ...)``."""
+class SteeringCommand:
+    """What the law commands at a batch of states, ``(N, ...)``: columns of one packed array
+    ``(N, COMMAND_SIZE)`` (:mod:`baselines.steering_kernel`)."""
 
-    torque: np.ndarray
-    """Eq. (18) CMG momentum rate (N m)."""
-    rates: np.ndarray
-    """``C^+ tau`` after the rate limit (rad/s)."""
-    null_vector: np.ndarray
-    """Unit null vector ``n_hat`` of ``C`` (0 at a singular state)."""
-    lower: np.ndarray
-    """Smallest null-motion amount ``s`` (rad/s) keeping every gimbal within its rate limit."""
-    upper: np.ndarray
-    """Largest such ``s``."""
-    measure_slope: np.ndarray
-    """``grad m . n_hat``: how fast ``m`` changes per unit of ``s`` (1/rad)."""
-    base: np.ndarray
-    """The Eq. (19) return null motion (rad/s) the agent's action is added to."""
+    __slots__ = ("packed",)
+
+    def __init__(self, packed: np.ndarray) -> None:
+        self.packed = packed
+
+    @property
+    def torque(self) -> np.ndarray:
+        """Eq. (18) CMG momentum rate (N m)."""
+        return self.packed[:, SK.TORQUE]
+
+    @property
+    def rates(self) -> np.ndarray:
+        """``C^+ tau`` after the rate limit (rad/s)."""
+        return self.packed[:, SK.RATES]
+
+    @property
+    def null_vector(self) -> np.ndarray:
+        """Unit null vector ``n_hat`` of ``C`` (0 at a singular state)."""
+        return self.packed[:, SK.NULL_VECTOR]
+
+    @property
+    def lower(self) -> np.ndarray:
+        """Smallest null-motion amount ``s`` (rad/s) keeping every gimbal within its rate limit."""
+        return self.packed[:, SK.LOWER]
+
+    @property
+    def upper(self) -> np.ndarray:
+        """Largest such ``s``."""
+        return self.packed[:, SK.UPPER]
+
+    @property
+    def measure_slope(self) -> np.ndarray:
+        """``grad m . n_hat``: how fast ``m`` changes per unit of ``s`` (1/rad)."""
+        return self.packed[:, SK.MEASURE_SLOPE]
+
+    @property
+    def base(self) -> np.ndarray:
+        """The Eq. (19) return null motion (rad/s) the agent's action is added to."""
+        return self.packed[:, SK.BASE]
+
+
+def _rows(observation: Any) -> np.ndarray:
+    """Observations as a C-contiguous 2-D float32 or float64 array (the compiled variants)."""
+    o = np.asarray(observation)
+    if o.dtype != np.float32 and o.dtype != np.float64:
+        o = o.astype(np.float64)
+    return o if o.flags.c_contiguous else np.ascontiguousarray(o)
 
 
 class SteeringLaw:
-    """The torque law and the null-motion geometry of the steering task (batched)."""
+    """The torque law and the null-motion geometry of the steering task (batched).
+
+    :meth:`command`, :meth:`rates` and :meth:`observation` are compiled
+    (:mod:`baselines.steering_kernel`); :meth:`reference_command` and
+    :meth:`reference_rates` are the same law in numpy over :mod:`baselines.policies` and
+    :mod:`baselines.steering`, the reference the compiled law is tested against (rates
+    within 1e-12 rad/s, the commanded torque exact).
+    """
 
     def __init__(self, config: SlewConfigV1, max_null_rate: float, return_gain: float) -> None:
         self.config = config
@@ -82,10 +125,39 @@ class SteeringLaw:
         self.max_rate = config.cluster.max_gimbal_rate
         self.max_null_rate = max_null_rate
         self.return_gain = return_gain
+        cluster = config.cluster
+        self.params = SK.law_parameters(
+            config.spacecraft.inertia, cluster.wheel_momentum, cluster.pyramid_angle,
+            self.max_rate, max_null_rate, return_gain, self.regulator.k, self.regulator.k1,
+            self.regulator.momentum_fraction,
+        )  # fmt: skip
 
     def command(self, observation: np.ndarray) -> SteeringCommand:
         """The law's command at observed states ``(N, 32)`` (v1 observations: the gimbal
         offset from the episode's start is in them)."""
+        obs = _rows(observation)
+        packed = np.empty((obs.shape[0], SK.COMMAND_SIZE))
+        SK.command(obs, self.params, packed)
+        return SteeringCommand(packed)
+
+    def rates(self, command: SteeringCommand, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(gimbal rates (N, 4), applied s (N,))`` for agent actions ``(N, 1)`` in [-1, 1]."""
+        n = command.packed.shape[0]
+        rates, s = np.empty((n, 4)), np.empty(n)
+        SK.rates(command.packed, _rows(action), self.params, rates, s)
+        return rates, s
+
+    def observation(
+        self, obs_v1: np.ndarray, command: SteeringCommand, previous: np.ndarray
+    ) -> np.ndarray:
+        """The steering observation ``(N, OBS_SIZE)`` float32."""
+        out = np.empty((obs_v1.shape[0], OBS_SIZE), dtype=np.float32)
+        SK.observation(_rows(obs_v1), command.packed, previous, self.params, out)
+        return out
+
+    def reference_command(self, observation: np.ndarray) -> SteeringCommand:
+        """:meth:`command` in numpy (Eqs. 9-11, 18, 19 as :mod:`baselines.policies` and
+        :mod:`baselines.steering` compute them)."""
         tau, obs = self.regulator.torque(observation)
         sigma = obs["gimbal_angles"]
         cluster = self.config.cluster
@@ -112,34 +184,22 @@ class SteeringLaw:
         # brings the gimbals home, a = -k2 n_hat^T (sigma - sigma_0); the agent adds to it
         offset = np.asarray(observation, dtype=np.float64)[:, OBS_V1.gimbal_offset] * np.pi
         base = -self.return_gain * np.sum(n_hat * offset, axis=-1)
-        return SteeringCommand(tau, p, n_hat, lo, hi, slope, base)
+        columns = (tau, p, n_hat, lo[:, None], hi[:, None], slope[:, None], base[:, None])
+        return SteeringCommand(np.concatenate(columns, axis=-1))
 
-    def rates(self, command: SteeringCommand, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(gimbal rates (N, 4), applied s (N,))`` for agent actions ``(N, 1)`` in [-1, 1]."""
+    def reference_rates(
+        self, command: SteeringCommand, action: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`rates` in numpy."""
         a = np.clip(np.asarray(action, dtype=np.float64)[:, 0], -1.0, 1.0)
         s = np.clip(command.base + a * self.max_null_rate, command.lower, command.upper)
         return command.rates + s[:, None] * command.null_vector, s
 
-    def observation(
-        self, obs_v1: np.ndarray, command: SteeringCommand, previous: np.ndarray
-    ) -> np.ndarray:
-        """The steering observation ``(N, OBS_SIZE)`` float32."""
-        h = self.config.cluster.wheel_momentum
-        parts = [
-            obs_v1,
-            command.null_vector,
-            np.clip(command.measure_slope, -GRADIENT_BOUND, GRADIENT_BOUND)[:, None],
-            command.rates / self.max_rate,
-            np.clip(command.torque / (h * self.max_rate), -4.0, 4.0),
-            previous[:, None],
-        ]
-        return np.concatenate(parts, axis=-1).astype(np.float32)
-
 
 def _bounds(config: SlewConfigV1) -> tuple[np.ndarray, np.ndarray]:
     low0, high0 = config.observation_bounds
-    low = np.concatenate([low0, -np.ones(4), [-GRADIENT_BOUND], -np.ones(4), -4 * np.ones(3), [-1]])
-    high = np.concatenate([high0, np.ones(4), [GRADIENT_BOUND], np.ones(4), 4 * np.ones(3), [1]])
+    low = np.concatenate([low0, -np.ones(4), [-GRADIENT_BOUND], -np.ones(4), -SK.TORQUE_BOUND * np.ones(3), [-1]])
+    high = np.concatenate([high0, np.ones(4), [GRADIENT_BOUND], np.ones(4), SK.TORQUE_BOUND * np.ones(3), [1]])
     return low.astype(np.float32), high.astype(np.float32)
 
 

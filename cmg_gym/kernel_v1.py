@@ -117,7 +117,7 @@ def rows(y, y_seen, sensed, obs0, sigma0, action, previous, p, obs, terms, rewar
     for i in range(n):
         for k in range(4):
             a = action[i, k]
-            applied[i, k] = -1.0 if a < -1.0 else (1.0 if a > 1.0 else float(a))
+            applied[i, k] = -1.0 if a < -1.0 else (1.0 if a > 1.0 else np.float64(a))
         theta, att, rate, off, off_norm = _features(y, i, sigma0, p, error_log, rate_log, offset)
         m = y[i, _M]
         a0, a1, a2, a3 = applied[i, 0], applied[i, 1], applied[i, 2], applied[i, 3]

@@ -97,10 +97,10 @@ def test_v1_batched_equals_single_envs_bit_for_bit() -> None:
     _batched_vs_single("CMGSlew-v1", 5, 45, 11, exact=True, scenario="random", horizon=20.0)
 
 
-def test_steering_batched_equals_single_envs() -> None:
-    # The regulator's small matrix products go through BLAS, whose results may differ in
-    # the last bit with the batch size: equal to 1e-9, not to the bit.
-    _batched_vs_single("CMGSteering-v0", 4, 45, 12, exact=False, horizon=20.0)
+def test_steering_batched_equals_single_envs_bit_for_bit() -> None:
+    # the compiled law computes each row alone (numpy's BLAS products did not: equal to
+    # 1e-9 only)
+    _batched_vs_single("CMGSteering-v0", 4, 45, 12, exact=True, horizon=20.0)
 
 
 def _y(sigma: np.ndarray, q: np.ndarray, omega: np.ndarray | None = None) -> np.ndarray:
@@ -289,3 +289,83 @@ def test_compiled_v1_step_equals_the_numpy_reference(terminate: float | None) ->
     )
     assert isinstance(one.reward, float) and one.reward == out.reward[0]
     assert one.reward_terms == {k: v[0] for k, v in out.reward_terms.items()}
+
+
+def _steering_states(n: int, steps: int, seed: int) -> tuple[np.ndarray, object]:
+    """v1 observations along random-action steering episodes (singular states included)."""
+    envs = gym.make_vec("CMGSteering-v0", num_envs=n, scenario="random", horizon=100.0)
+    obs, _ = envs.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    rows = [obs[:, : L.OBS_V1.size]]
+    for _ in range(steps):
+        obs, *_ = envs.step(rng.uniform(-1, 1, (n, 1)).astype(np.float32))
+        rows.append(obs[:, : L.OBS_V1.size])
+    return np.concatenate(rows), envs.unwrapped.law
+
+
+def test_compiled_steering_law_equals_the_numpy_law_and_keeps_the_torque() -> None:
+    from cmg_gym.config import decode_observation
+
+    obs, law = _steering_states(32, 200, 3)
+    cluster = law.config.cluster
+    got, ref = law.command(obs), law.reference_command(obs)
+    sigma = decode_observation(obs)["gimbal_angles"]
+    m = physics.singularity_measure(sigma, cluster.pyramid_angle)
+    assert m.min() < 1e-3 < np.median(m)  # near-singular states are among them
+    np.testing.assert_allclose(got.torque, ref.torque, rtol=1e-12, atol=1e-12)
+    err = np.abs(got.rates - ref.rates).max(axis=1)
+    # 1e-12 rad/s; closer to singular states both solves lose digits as the conditioning
+    # of C C^T grows (~1/m): there the two agree to that (measured: err * m <= 3e-16)
+    assert err[m >= 1e-4].max() <= 1e-12
+    assert (err * m).max() <= 1e-15
+    np.testing.assert_allclose(got.null_vector, ref.null_vector, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(got.measure_slope, ref.measure_slope, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(got.base, ref.base, rtol=0, atol=1e-13)
+    ok = m >= 1e-4
+    np.testing.assert_allclose(got.lower[ok], ref.lower[ok], rtol=1e-11)
+    np.testing.assert_allclose(got.upper[ok], ref.upper[ok], rtol=1e-11)
+    # for any action, in range or not: the rates add null motion only, so C rates = C p
+    rng = np.random.default_rng(0)
+    c = physics.cmg_jacobian(sigma, cluster)
+    for action in (rng.uniform(-3, 3, (len(obs), 1)), np.full((len(obs), 1), 1.0)):
+        rates, s = law.rates(got, action)
+        ref_rates, ref_s = law.reference_rates(ref, action)
+        assert np.abs(rates - ref_rates).max(axis=1)[ok].max() <= 1e-12
+        produced = np.einsum("nij,nj->ni", c, rates)
+        law_torque = np.einsum("nij,nj->ni", c, got.rates)
+        scale = cluster.wheel_momentum * cluster.max_gimbal_rate
+        assert np.abs(produced - law_torque).max() <= 64 * np.finfo(float).eps * scale
+        assert np.abs(rates).max() <= cluster.max_gimbal_rate * (1 + 1e-12)
+        assert np.all((got.lower <= s) & (s <= got.upper))
+    # the steering observation packs the command (float32 of the same numbers)
+    previous = rng.uniform(-1, 1, len(obs))
+    h, rate = cluster.wheel_momentum, cluster.max_gimbal_rate
+    expected = np.concatenate([
+        obs, got.null_vector, np.clip(got.measure_slope, -8.0, 8.0)[:, None],
+        got.rates / rate, np.clip(got.torque / (h * rate), -4.0, 4.0), previous[:, None],
+    ], axis=-1).astype(np.float32)  # fmt: skip
+    np.testing.assert_array_equal(law.observation(obs, got, previous), expected)
+
+
+def test_steering_episodes_with_the_numpy_law_are_the_same_episodes() -> None:
+    # the compiled law's rounding (above) does not grow along an episode
+    def run(reference: bool, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        env = gym.make("CMGSteering-v0", scenario="random").unwrapped
+        if reference:
+            env.law.command, env.law.rates = env.law.reference_command, env.law.reference_rates
+        rng = np.random.default_rng(seed)
+        _, info = env.reset(seed=seed)
+        angles, rewards = [info["gimbal_angles"]], []
+        for _ in range(400):
+            _, r, term, trunc, info = env.step(rng.uniform(-1, 1, 1).astype(np.float32))
+            angles.append(info["gimbal_angles"])
+            rewards.append(r)
+            if term or trunc:
+                break
+        return np.array(angles), np.array(rewards)
+
+    for seed in (0, 7):
+        (a, r), (a_ref, r_ref) = run(False, seed), run(True, seed)
+        assert len(r) == 400
+        np.testing.assert_allclose(a, a_ref, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(r, r_ref, rtol=0, atol=1e-11)

@@ -21,7 +21,12 @@ draws and the same algorithm, the initial gimbal angles moved by rounding carrie
 the Newton iteration (over 10^4 seeds: median 1e-15 rad, 99th percentile 3e-11 rad,
 largest 1.2e-6 rad; one seed in 10^4 accepts another candidate;
 ``tests/test_scenarios.py`` compares it with the numpy reference), the rest of those
-episodes unchanged. Every other digest stayed as recorded.
+episodes unchanged. And CMGSteering-v0's cases were re-recorded when its law was compiled
+(:mod:`baselines.steering_kernel`: explicit sums and an explicit solve where numpy used
+BLAS and LAPACK), which the issue allows to move the rates by up to 1e-12 rad/s: the
+episodes stay the same (gimbal angles within 1e-10 rad and rewards within 1e-11 over
+400-step episodes against the numpy law, ``tests/test_v1.py``). Every other digest
+stayed as recorded.
 """
 
 from __future__ import annotations
