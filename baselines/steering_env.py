@@ -31,6 +31,7 @@ from baselines import steering_kernel as SK
 from baselines.policies import RegulatorPolicy
 from baselines.steering import limit_gimbal_rates, pseudoinverse_rates
 from cmg_gym import physics
+from cmg_gym.bench import BenchEnv
 from cmg_gym.config import SlewConfigV1, real_number
 from cmg_gym.env import CMGSlewV1Env
 from cmg_gym.layout import OBS_V1
@@ -51,6 +52,11 @@ attitude or the body rate (the law does), so those terms are off (with them on, 
 learned nothing in 10 M steps: they drown what its null motion changes); the singularity
 term is half its weight at ``m = 0.5`` (the margin a steering law is judged by), and the
 effort term is lighter (the law's own rates are in it). Any of them can be set."""
+
+BENCH_ENVS = [BenchEnv("CMGSteering-v0", {"random": 0.5}, {"random": 0.25}, {"random": 20.0})]
+"""What ``cmg-gym bench`` measures of this env (entry-point group ``cmg_gym.bench_envs``),
+with the targets of issue 17: single env >= 0.5x Pendulum-v1, N = 1024 >= 0.25x
+CartPoleVectorEnv, a reset of 1024 random slews <= 20 ms."""
 
 GRADIENT_BOUND = SK.GRADIENT_BOUND
 """Bound of the observed directional derivative of ``m`` (its size stays below ~4)."""
@@ -198,8 +204,12 @@ class SteeringLaw:
 
 def _bounds(config: SlewConfigV1) -> tuple[np.ndarray, np.ndarray]:
     low0, high0 = config.observation_bounds
-    low = np.concatenate([low0, -np.ones(4), [-GRADIENT_BOUND], -np.ones(4), -SK.TORQUE_BOUND * np.ones(3), [-1]])
-    high = np.concatenate([high0, np.ones(4), [GRADIENT_BOUND], np.ones(4), SK.TORQUE_BOUND * np.ones(3), [1]])
+    low = np.concatenate(
+        [low0, -np.ones(4), [-GRADIENT_BOUND], -np.ones(4), -SK.TORQUE_BOUND * np.ones(3), [-1]]
+    )
+    high = np.concatenate(
+        [high0, np.ones(4), [GRADIENT_BOUND], np.ones(4), SK.TORQUE_BOUND * np.ones(3), [1]]
+    )
     return low.astype(np.float32), high.astype(np.float32)
 
 

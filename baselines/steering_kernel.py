@@ -76,7 +76,11 @@ def law_parameters(
     p[P_INERTIA : P_INERTIA + 9] = np.asarray(inertia, dtype=np.float64).reshape(9)
     cd, sd = math.cos(pyramid_angle), math.sin(pyramid_angle)
     p[P_H], p[P_COS_DELTA], p[P_SIN_DELTA] = wheel_momentum, cd, sd
-    p[P_MAX_RATE], p[P_MAX_NULL_RATE], p[P_RETURN_GAIN] = max_gimbal_rate, max_null_rate, return_gain
+    p[P_MAX_RATE], p[P_MAX_NULL_RATE], p[P_RETURN_GAIN] = (
+        max_gimbal_rate,
+        max_null_rate,
+        return_gain,
+    )
     # baselines.policies.gimbal_axes
     axes = [[sd, 0.0, cd], [0.0, sd, cd], [-sd, 0.0, cd], [0.0, -sd, cd]]
     p[P_AXES : P_AXES + 12] = np.array(axes).reshape(12)
@@ -98,8 +102,10 @@ def _qmul(p0, p1, p2, p3, q0, q1, q2, q3):
 
 @njit(inline="always", cache=True, error_model="numpy")
 def _det3(a00, a01, a02, a10, a11, a12, a20, a21, a22):
-    return a00 * (a11 * a22 - a12 * a21) - a01 * (a10 * a22 - a12 * a20) + a02 * (
-        a10 * a21 - a11 * a20
+    return (
+        a00 * (a11 * a22 - a12 * a21)
+        - a01 * (a10 * a22 - a12 * a20)
+        + a02 * (a10 * a21 - a11 * a20)
     )
 
 

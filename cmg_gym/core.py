@@ -50,6 +50,7 @@ class SlewBatch:
         # v1: each episode's initial gimbal angles and the previous step's action
         self.sigma0 = np.zeros((n, 4))
         self.previous_action = np.zeros((n, 4))
+        self._action_spare = np.zeros((n, 4))  # the single env's next previous_action
         self.single_steps = 0
 
     def reset(
@@ -91,8 +92,8 @@ class SlewBatch:
         of shape ``(N,)`` each, or (``single``, N = 1) as scalars: the single env's."""
         cfg = self.config
         task = self.task
-        if single and task is None and cfg.version == 0:
-            return self._step_single_v0(actions)
+        if single and task is None:
+            return self._step_single(actions)
         steps = self.steps + 1
         np.multiply(steps, cfg.dt, out=self._time)
         if task is None:
@@ -120,8 +121,8 @@ class SlewBatch:
             y_seen, obs = task.sense(y, obs, steps)
         if cfg.version == 1:
             obs, out, self.previous_action = transition.v1_step(
-                cfg, y, obs, self.sigma0, applied, self.previous_action, steps,
-                None if y_seen is y else y_seen, single,
+                cfg, y, obs, self.sigma0, applied, self.previous_action,
+                int(steps[0]) if single else steps, None if y_seen is y else y_seen, single,
             )  # fmt: skip
         elif single:
             # the same rules on the one row: scalars, without the cost of (1,)-arrays
@@ -142,17 +143,26 @@ class SlewBatch:
         self.single_steps = int(steps[0])
         return out
 
-    def _step_single_v0(self, actions: np.ndarray) -> transition.Outcome:
-        """:meth:`step` for one nominal CMGSlew-v0 env: the same calls on Python scalars
-        (the single env's hot path, about half the cost of the batched bookkeeping)."""
+    def _step_single(self, actions: np.ndarray) -> transition.Outcome:
+        """:meth:`step` for one nominal env: the same calls on Python scalars (the single
+        env's hot path, about half the cost of the batched bookkeeping)."""
+        cfg = self.config
         k = self.single_steps + 1
-        self._time[0] = k * self.config.dt
+        self._time[0] = k * cfg.dt
         # the arrays are this batch's own (shapes fixed at construction), the actions
         # checked by the shell: the kernel's argument checks can be skipped
         x_new, y, obs = K.step_checked(
             self.x, actions, self.q_target, self._time, self._model, NO_TORQUE, self._x_spare
         )
-        out = transition.outcome(self.config, y[0], k)
+        if cfg.version == 1:
+            # two action buffers in turn, as the states (the clipped action is not handed out)
+            obs, out, applied = transition.v1_step(
+                cfg, y, obs, self.sigma0, actions, self.previous_action, k, single=True,
+                applied=self._action_spare,
+            )  # fmt: skip
+            self._action_spare, self.previous_action = self.previous_action, applied
+        else:
+            out = transition.outcome(cfg, y[0], k)
         self._x_spare, self.x = self.x, x_new
         self.y, self.obs = y, obs
         self.steps[0] = self.single_steps = k

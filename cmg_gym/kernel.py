@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 import time as _time
 import types
+from typing import Any
 
 import numba
 import numpy as np
@@ -67,13 +68,13 @@ from cmg_gym.layout import (
 )
 
 PARALLEL_MIN_BATCH = 256
-"""From this batch size the kernel may thread over blocks (see :class:`_VariantChooser`).
+"""From this batch size the kernel may thread over blocks (see :class:`VariantChooser`).
 Threads start to pay near 128 envs on 2 cores; below 256 the gain is not worth timing."""
 
 LANES = 4
 """Envs per SIMD group (4 float64 = one 256-bit register)."""
 
-_BLOCK = 64
+BLOCK = 64
 """Envs per parallel task (a multiple of ``LANES``); its scratch stays in L1/L2."""
 
 # No fast-math flags: with FMA contraction or reassociation allowed, LLVM's choices depend on
@@ -472,18 +473,19 @@ def _step_impl(x, actions, q_target, time, torque, substeps, phys, p, x_out, y, 
     # Outputs are arguments: arrays allocated by numpy cost less to hand back than
     # arrays allocated here (~0.4 us each to box), which matters at batch size 1.
     n = x.shape[0]
-    nblocks = (n + _BLOCK - 1) // _BLOCK
+    nblocks = (n + BLOCK - 1) // BLOCK
     nonfinite = 0
     for b in prange(nblocks):
-        lo = b * _BLOCK
-        hi = min(n, lo + _BLOCK)
+        lo = b * BLOCK
+        hi = min(n, lo + BLOCK)
         nonfinite += _block(
             lo, hi, x, actions, q_target, time, torque, substeps, phys, p, x_out, y, obs
         )
     return nonfinite
 
 
-def _compiled(fn, parallel: bool):
+def compiled_variant(fn, parallel: bool):
+    """``fn`` compiled serial or threaded (its ``prange`` loops), cached on disk."""
     # A distinct function object per variant: numba's on-disk cache is keyed by the
     # function's qualified name, so two variants of one function would share a cache file.
     variant = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__, fn.__defaults__)
@@ -491,12 +493,14 @@ def _compiled(fn, parallel: bool):
     return njit(cache=True, parallel=parallel, error_model="numpy")(variant)
 
 
-_step_serial = _compiled(_step_impl, parallel=False)
-_step_parallel = _compiled(_step_impl, parallel=True)
+_step_serial = compiled_variant(_step_impl, parallel=False)
+_step_parallel = compiled_variant(_step_impl, parallel=True)
 
 
-class _VariantChooser:
-    """Picks the serial or the threaded kernel for a batch by their measured speed.
+class VariantChooser:
+    """Picks the serial or the threaded variant of a compiled function (``serial``,
+    ``parallel``; the kernel's, and :mod:`cmg_gym.kernel_v1`'s) for a batch by their
+    measured speed.
 
     Threads win on idle cores (~1.9x at 1024 envs on 2 cores) but stall when other work
     holds a core: OpenMP waits for a descheduled thread, and we measured the threaded
@@ -517,7 +521,8 @@ class _VariantChooser:
     PROBE_LENGTH = 4
     PROBE_BUDGET = 0.03
 
-    def __init__(self) -> None:
+    def __init__(self, serial: Any = None, parallel: Any = None) -> None:
+        self.serial, self.parallel = serial, parallel  # the two compiled variants
         # (threaded, n.bit_length(), substeps) -> recent seconds per env, and their median
         self.samples: dict[tuple[bool, int, int], list[float]] = {}
         self.medians: dict[tuple[bool, int, int], float] = {}
@@ -554,13 +559,15 @@ class _VariantChooser:
                 self.medians[k] = sorted(s)[len(s) // 2]
         self.last[key] = threaded
 
-    def run(self, n: int, args: tuple) -> int:
+    def run(self, n: int, args: tuple, size: int = 0) -> Any:
+        """One variant's result on ``args`` for a batch of ``n`` envs; ``size``: another
+        key of the work per env (the kernel's substeps)."""
         if n < PARALLEL_MIN_BATCH or numba.get_num_threads() == 1:
-            return _step_serial(*args)
-        key = (n.bit_length(), args[5])
+            return self.serial(*args)
+        key = (n.bit_length(), size)
         threaded, probe = self.choose(key)
         t0 = _time.perf_counter()
-        nonfinite = (_step_parallel if threaded else _step_serial)(*args)
+        nonfinite = (self.parallel if threaded else self.serial)(*args)
         elapsed = _time.perf_counter() - t0
         self.total_time += elapsed
         self.probe_time += elapsed if probe else 0.0
@@ -568,7 +575,7 @@ class _VariantChooser:
         return nonfinite
 
 
-_chooser = _VariantChooser()
+_chooser = VariantChooser(_step_serial, _step_parallel)
 
 
 class KernelModel:
@@ -719,7 +726,7 @@ def step_checked(
         y,
         obs,
     )
-    if _chooser.run(n, args):
+    if _chooser.run(n, args, model.substeps):
         bad = np.flatnonzero(~np.all(np.isfinite(actions), axis=1))
         if n == 1:
             raise ValueError(f"action: must be finite, got {actions[0].tolist()}")

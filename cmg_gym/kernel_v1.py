@@ -21,8 +21,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
+from cmg_gym.kernel import BLOCK, VariantChooser, compiled_variant
 from cmg_gym.layout import (
     ERR_ANGLE,
     ERR_Q,
@@ -67,6 +68,24 @@ def _clip1(v):
 
 
 @njit(inline="always", cache=True, error_model="numpy")
+def _wrap(d):
+    """``np.mod(d + pi, 2 pi) - pi``, to the bit: numpy's mod is ``fmod`` (exact), then the
+    divisor added to a negative remainder, and +0 for a zero one. Within one turn either
+    side that is ``x``, ``x - 2 pi`` (exact, by Sterbenz's lemma) or ``x + 2 pi``, which
+    spares the ``fmod`` call; further out Python's ``%`` (the same rule)."""
+    x = d + math.pi
+    if 0.0 < x < _TWO_PI:
+        r = x
+    elif _TWO_PI <= x < 2.0 * _TWO_PI:
+        r = x - _TWO_PI
+    elif -_TWO_PI < x < 0.0:
+        r = x + _TWO_PI
+    else:
+        r = x % _TWO_PI
+    return (r if r != 0.0 else 0.0) - math.pi
+
+
+@njit(inline="always", cache=True, error_model="numpy")
 def _features(y, i, sigma0, p, error_log, rate_log, offset):
     """``v1_features`` of row ``i`` of ``y``: fills the direction features and the offset,
     returns ``(theta, attitude_log, rate_log_norm, offset_log, offset_norm)``."""
@@ -89,7 +108,7 @@ def _features(y, i, sigma0, p, error_log, rate_log, offset):
     rate_log[1] = (w2 / w_len if moving else 0.0) * rate
     rate_log[2] = (w3 / w_len if moving else 0.0) * rate
     for k in range(4):
-        offset[k] = ((y[i, _S0 + k] - sigma0[i, k]) + math.pi) % _TWO_PI - math.pi
+        offset[k] = _wrap(y[i, _S0 + k] - sigma0[i, k])
     o = offset
     off_norm = math.sqrt(((o[0] * o[0] + o[1] * o[1]) + o[2] * o[2]) + o[3] * o[3])
     off = math.log1p(off_norm / p[V1_RET_SCALE]) / p[V1_RET_DEN]
@@ -97,24 +116,13 @@ def _features(y, i, sigma0, p, error_log, rate_log, offset):
 
 
 @njit(cache=True, error_model="numpy")
-def rows(y, y_seen, sensed, obs0, sigma0, action, previous, p, obs, terms, reward, applied):
-    """CMGSlew-v1 for every row of the kernel output ``y`` ``(N, 32)`` (the truth).
-
-    ``y_seen``: the measured rows the observation is made of (read only if ``sensed``;
-    else ``y`` is), ``obs0`` ``(N, 18)`` float32 the kernel's (measured) v0 observation,
-    ``sigma0`` ``(N, 4)`` the episodes' initial gimbal angles, ``action`` ``(N, 4)`` the
-    step's rates (float32 or float64, clipped here to [-1, 1]), ``previous`` ``(N, 4)``
-    the previous step's clipped action. Writes the v1 observation ``obs`` ``(N, 32)``
-    float32 (unless it has no rows: the reward terms alone), the reward terms ``terms``
-    ``(N, 7)`` (:data:`V1_TERMS`), ``reward`` ``(N,)`` and the clipped action ``applied``
-    ``(N, 4)`` float64; returns the terminated flags ``(N,)``.
-    """
-    n = y.shape[0]
-    terminated = np.zeros(n, dtype=np.bool_)
+def _block(lo, hi, y, y_seen, sensed, obs0, sigma0, action, previous, p, obs, terms, reward,
+           applied, terminated):  # fmt: skip
+    """Rows ``lo:hi`` of :func:`rows`."""
     threshold = p[V1_THRESHOLD]
     has_threshold = not math.isnan(threshold)
     error_log, rate_log, offset = np.empty(3), np.empty(3), np.empty(4)
-    for i in range(n):
+    for i in range(lo, hi):
         for k in range(4):
             a = action[i, k]
             applied[i, k] = -1.0 if a < -1.0 else (1.0 if a > 1.0 else np.float64(a))
@@ -133,6 +141,7 @@ def rows(y, y_seen, sensed, obs0, sigma0, action, previous, p, obs, terms, rewar
         # sum(terms.values()): from 0, in the terms' order
         r = (((((0.0 + t_att) + t_rate) + t_sing) + t_ret) + t_eff) + t_smooth
         penalty = 0.0
+        terminated[i] = False
         if has_threshold:
             terminated[i] = m < threshold
             penalty = p[V1_PENALTY] if terminated[i] else 0.0
@@ -152,4 +161,51 @@ def rows(y, y_seen, sensed, obs0, sigma0, action, previous, p, obs, terms, rewar
         for k in range(4):
             obs[i, _O_OFF + k] = _clip1(np.float32(offset[k] / math.pi))
             obs[i, _O_PREV + k] = _clip1(np.float32(applied[i, k]))
-    return terminated
+
+
+def _rows_impl(y, y_seen, sensed, obs0, sigma0, action, previous, p, obs, terms, reward,
+               applied, terminated):  # fmt: skip
+    n = y.shape[0]
+    for b in prange((n + BLOCK - 1) // BLOCK):
+        lo = b * BLOCK
+        _block(lo, min(n, lo + BLOCK), y, y_seen, sensed, obs0, sigma0, action, previous, p,
+               obs, terms, reward, applied, terminated)  # fmt: skip
+
+
+_chooser = VariantChooser(
+    compiled_variant(_rows_impl, parallel=False), compiled_variant(_rows_impl, parallel=True)
+)
+
+
+def rows(
+    y: np.ndarray,
+    y_seen: np.ndarray,
+    sensed: bool,
+    obs0: np.ndarray,
+    sigma0: np.ndarray,
+    action: np.ndarray,
+    previous: np.ndarray,
+    p: np.ndarray,
+    obs: np.ndarray,
+    terms: np.ndarray,
+    reward: np.ndarray,
+    applied: np.ndarray,
+    terminated: np.ndarray,
+) -> None:
+    """CMGSlew-v1 for every row of the kernel output ``y`` ``(N, 32)`` (the truth).
+
+    ``y_seen``: the measured rows the observation is made of (read only if ``sensed``;
+    else ``y`` is), ``obs0`` ``(N, 18)`` float32 the kernel's (measured) v0 observation,
+    ``sigma0`` ``(N, 4)`` the episodes' initial gimbal angles, ``action`` ``(N, 4)`` the
+    step's rates (float32 or float64, clipped here to [-1, 1]), ``previous`` ``(N, 4)``
+    the previous step's clipped action. Writes the v1 observation ``obs`` ``(N, 32)``
+    float32 (unless it has no rows: the reward terms alone), the reward terms ``terms``
+    ``(N, 7)`` (:data:`V1_TERMS`), ``reward`` ``(N,)``, the clipped action ``applied``
+    ``(N, 4)`` float64 and the terminated flags ``terminated`` ``(N,)``. Rows are
+    independent; from :data:`cmg_gym.kernel.PARALLEL_MIN_BATCH` rows the work may be
+    threaded over blocks as the kernel's (:class:`cmg_gym.kernel.VariantChooser`), with
+    the same bits.
+    """
+    args = (y, y_seen, sensed, obs0, sigma0, action, previous, p, obs, terms, reward,
+            applied, terminated)  # fmt: skip
+    _chooser.run(y.shape[0], args)

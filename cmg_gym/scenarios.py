@@ -200,7 +200,9 @@ def _accepted_gimbal_angles(
         pending = pending[~accepted]
         if len(pending) == 0:
             return out
-        u = np.array([rngs[i].random(4) for i in pending])
+        u = np.empty((len(pending), 4))
+        for row, i in enumerate(pending):
+            rngs[i].random(out=u[row])
         candidates = -math.pi + (2.0 * math.pi) * u
     raise RuntimeError(
         f"no zero-momentum gimbal state with m >= {min_measure} found in {max_tries} tries"
@@ -245,8 +247,8 @@ def random_slew_states(
         # the draws of random_slew in its order: normal(size=4), normal(size=3), then
         # uniform(0, max_angle) and the first uniform(-pi, pi, 4) (one call each: a
         # generator call costs about as much as the arithmetic of a reset)
-        z[i] = rng.standard_normal(7)
-        u[i] = rng.random(5)
+        rng.standard_normal(out=z[i])
+        rng.random(out=u[i])
     q, qt = np.empty((k, 4)), np.empty((k, 4))
     _random_attitudes(z, u[:, 0], cfg.random_max_angle, q, qt)
     sigma = _accepted_gimbal_angles(rngs, u[:, 1:], cluster, cfg.random_min_measure, 200)

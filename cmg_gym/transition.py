@@ -165,6 +165,7 @@ def v1_step(
     steps: Any,
     y_seen: np.ndarray | None = None,
     single: bool = False,
+    applied: np.ndarray | None = None,
 ) -> tuple[np.ndarray, Outcome, np.ndarray]:
     """``(observation, outcome, clipped action)`` of CMGSlew-v1 for kernel output ``y``
     ``(N, 32)`` in one compiled call (:func:`cmg_gym.kernel_v1.rows`): the same bits as
@@ -176,22 +177,25 @@ def v1_step(
     ``sigma0``: the episodes' initial gimbal angles; ``action``: the step's rates
     ``(N, 4)``; ``previous_action``: the previous step's clipped action; ``steps``
     ``(N,)`` or an int; ``y_seen``: the measured rows the observation is made of, if
-    they are not ``y``; ``single``: one row, the outcome as Python scalars (the single
-    env's).
+    they are not ``y``; ``single``: one row and an int ``steps``, the outcome as Python
+    scalars (the single env's); ``applied``: an array ``(N, 4)`` to write the clipped
+    action into (not ``previous_action``), else a new one.
     """
     n = y.shape[0]
     obs = np.empty((n if len(obs0) else 0, L.OBS_V1.size), dtype=np.float32)
     terms = np.empty((n, kernel_v1.V1_TERMS))
     reward = np.empty(n)
-    applied = np.empty((n, 4))
-    terminated = kernel_v1.rows(
+    if applied is None:
+        applied = np.empty((n, 4))
+    terminated = np.empty(n, dtype=bool)
+    kernel_v1.rows(
         y, y if y_seen is None else y_seen, y_seen is not None, obs0,
         np.ascontiguousarray(sigma0), action, previous_action, config.v1_params, obs, terms,
-        reward, applied,
+        reward, applied, terminated,
     )  # fmt: skip
     names = _V1_NAMES if config.terminate_on_singularity is None else _V1_NAMES_TERMINATION
     if single:
-        out = (float(reward[0]), bool(terminated[0]), int(steps[0]) >= config.max_steps,
+        out = (float(reward[0]), bool(terminated[0]), steps >= config.max_steps,
                dict(zip(names, terms[0, : len(names)].tolist(), strict=True)))  # fmt: skip
         return obs, tuple.__new__(Outcome, out), applied
     reward_terms = {name: terms[:, j] for j, name in enumerate(names)}

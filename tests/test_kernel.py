@@ -180,7 +180,7 @@ def test_a_fresh_compilation_gives_the_same_bits(tmp_path) -> None:
     np.testing.assert_array_equal(fresh, np.concatenate([_step(x, actions, qt, time)[1], single]))
 
 
-def _drive(chooser: K._VariantChooser, cost: dict[bool, float], calls: int) -> list[bool]:
+def _drive(chooser: K.VariantChooser, cost: dict[bool, float], calls: int) -> list[bool]:
     """Feed the chooser ``calls`` decisions with fixed per-env costs; return its picks."""
     picks = []
     key = (11, 2)
@@ -194,7 +194,7 @@ def _drive(chooser: K._VariantChooser, cost: dict[bool, float], calls: int) -> l
 
 
 def test_variant_chooser_follows_the_faster_variant_and_probes_the_other() -> None:
-    c = K._VariantChooser()
+    c = K.VariantChooser()
     picks = _drive(c, {True: 1.0, False: 2.0}, 2000)
     # warm-up: threads until three timed calls (the first is not timed), then serial
     assert picks[:8] == [True] * 4 + [False] * 4

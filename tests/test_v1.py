@@ -369,3 +369,23 @@ def test_steering_episodes_with_the_numpy_law_are_the_same_episodes() -> None:
         assert len(r) == 400
         np.testing.assert_allclose(a, a_ref, rtol=0, atol=1e-10)
         np.testing.assert_allclose(r, r_ref, rtol=0, atol=1e-11)
+
+
+def test_compiled_v1_serial_and_threaded_variants_give_the_same_bits() -> None:
+    from cmg_gym import kernel_v1
+
+    cfg = SlewConfigV1(terminate_on_singularity=0.2)
+    rng = np.random.default_rng(3)
+    n = 700  # several blocks and a short last one
+    y, obs0, sigma0 = _random_rows(rng, n, cfg)
+    action = rng.uniform(-1.5, 1.5, (n, 4))
+    previous = rng.uniform(-1, 1, (n, 4))
+    outs = []
+    for variant in (kernel_v1._chooser.serial, kernel_v1._chooser.parallel):
+        out = (np.empty((n, 32), np.float32), np.empty((n, 7)), np.empty(n), np.empty((n, 4)),
+               np.empty(n, bool))  # fmt: skip
+        variant(y, np.roll(y, 1, axis=0), True, obs0, sigma0, action, previous, cfg.v1_params,
+                *out)  # fmt: skip
+        outs.append(out)
+    for a, b in zip(*outs, strict=True):
+        np.testing.assert_array_equal(a, b)
