@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from cmg_gym import kernel as K
+from cmg_gym import kernel_v1, transition
 from cmg_gym import layout as L
-from cmg_gym import transition
 from cmg_gym.config import SlewConfig
 from cmg_gym.kernel import NO_TORQUE
 from cmg_gym.tasks import TaskState
@@ -99,36 +99,22 @@ class SlewBatch:
         if task is None:
             # this batch's own arrays (shapes fixed at construction), the actions checked
             # by the shell: the kernel's argument checks can be skipped
-            applied = actions
-            x_new, y, obs = K.step_checked(
-                self.x, actions, self.q_target, self._time, self._model, NO_TORQUE,
-                self._x_spare,
-            )  # fmt: skip
+            x_new = self._x_spare
+            if cfg.version == 1:  # the kernel and the v1 rows in one call
+                applied = np.empty((self.n, 4))
+                y, obs, terms, reward, terminated = kernel_v1.step(
+                    self.x, actions, self.q_target, self._time, self._model, NO_TORQUE,
+                    self.sigma0, self.previous_action, cfg.v1_params, x_new, applied,
+                )  # fmt: skip
+                self.previous_action = applied
+                out = transition.v1_rows_outcome(cfg, terms, reward, terminated, steps)
+            else:
+                _, y, obs = K.step_checked(
+                    self.x, actions, self.q_target, self._time, self._model, NO_TORQUE, x_new
+                )
+                out = transition.outcome(cfg, y, steps)
         else:
-            applied = task.actuate(actions, steps)
-            x_new, y, obs = K.step(
-                self.x,
-                applied,
-                self.q_target,
-                self._time,
-                model=task.model(),
-                torque=task.torque(self.x),
-                out=self._x_spare,
-            )
-        y_seen = y
-        if task is not None:
-            task.commit(applied)
-            y_seen, obs = task.sense(y, obs, steps)
-        if cfg.version == 1:
-            obs, out, self.previous_action = transition.v1_step(
-                cfg, y, obs, self.sigma0, applied, self.previous_action,
-                int(steps[0]) if single else steps, None if y_seen is y else y_seen, single,
-            )  # fmt: skip
-        elif single:
-            # the same rules on the one row: scalars, without the cost of (1,)-arrays
-            out = transition.outcome(cfg, y[0], int(steps[0]))
-        else:
-            out = transition.outcome(cfg, y, steps)
+            out, x_new, y, obs = self._step_task(actions, steps, single)
         if hold is not None and hold.any():
             keep = ~hold
             y = np.where(keep[:, None], y, self.y)
@@ -143,6 +129,39 @@ class SlewBatch:
         self.single_steps = int(steps[0])
         return out
 
+    def _step_task(
+        self, actions: np.ndarray, steps: np.ndarray, single: bool
+    ) -> tuple[transition.Outcome, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`step` with task features: ``(outcome, x_new, y, obs)``. The actuator
+        shapes the rates, the kernel runs with the drawn model and the disturbance, and
+        the observation is made of the measured rows."""
+        cfg = self.config
+        task = self.task
+        assert task is not None
+        applied = task.actuate(actions, steps)
+        x_new, y, obs = K.step(
+            self.x,
+            applied,
+            self.q_target,
+            self._time,
+            model=task.model(),
+            torque=task.torque(self.x),
+            out=self._x_spare,
+        )
+        task.commit(applied)
+        y_seen, obs = task.sense(y, obs, steps)
+        if cfg.version == 1:
+            obs, out, self.previous_action = transition.v1_step(
+                cfg, y, obs, self.sigma0, applied, self.previous_action,
+                int(steps[0]) if single else steps, None if y_seen is y else y_seen, single,
+            )  # fmt: skip
+        elif single:
+            # the same rules on the one row: scalars, without the cost of (1,)-arrays
+            out = transition.outcome(cfg, y[0], int(steps[0]))
+        else:
+            out = transition.outcome(cfg, y, steps)
+        return out, x_new, y, obs
+
     def _step_single(self, actions: np.ndarray) -> transition.Outcome:
         """:meth:`step` for one nominal env: the same calls on Python scalars (the single
         env's hot path, about half the cost of the batched bookkeeping)."""
@@ -151,18 +170,23 @@ class SlewBatch:
         self._time[0] = k * cfg.dt
         # the arrays are this batch's own (shapes fixed at construction), the actions
         # checked by the shell: the kernel's argument checks can be skipped
-        x_new, y, obs = K.step_checked(
-            self.x, actions, self.q_target, self._time, self._model, NO_TORQUE, self._x_spare
-        )
         if cfg.version == 1:
-            # two action buffers in turn, as the states (the clipped action is not handed out)
-            obs, out, applied = transition.v1_step(
-                cfg, y, obs, self.sigma0, actions, self.previous_action, k, single=True,
-                applied=self._action_spare,
+            # the kernel and the v1 rows in one call; two action buffers in turn, as the
+            # states (the clipped action is not handed out)
+            applied = self._action_spare
+            y, obs, terms, reward, terminated = kernel_v1.step(
+                self.x, actions, self.q_target, self._time, self._model, NO_TORQUE,
+                self.sigma0, self.previous_action, cfg.v1_params, self._x_spare, applied,
             )  # fmt: skip
+            out = transition.v1_rows_outcome(cfg, terms, reward, terminated, k, single=True)
             self._action_spare, self.previous_action = self.previous_action, applied
         else:
+            x_new, y, obs = K.step_checked(
+                self.x, actions, self.q_target, self._time, self._model, NO_TORQUE,
+                self._x_spare,
+            )  # fmt: skip
             out = transition.outcome(cfg, y[0], k)
+        x_new = self._x_spare
         self._x_spare, self.x = self.x, x_new
         self.y, self.obs = y, obs
         self.steps[0] = self.single_steps = k

@@ -409,9 +409,10 @@ def _derived(W, g, p):
 
 
 @njit(cache=True, error_model="numpy")
-def _block(lo, hi, x, actions, q_target, time, torque, substeps, phys, p, x_out, y, obs):
+def step_block(lo, hi, x, actions, q_target, time, torque, substeps, phys, p, x_out, y, obs):
     """Envs ``lo:hi`` of :func:`step`: copy in, compute in SIMD groups, copy out.
-    Returns the number of non-finite action entries seen (counting padded lanes)."""
+    Returns the number of non-finite action entries seen (counting padded lanes).
+    Compiled callers that add to the step (:mod:`cmg_gym.kernel_v1`) call it per block."""
     ngroups = (hi - lo + LANES - 1) // LANES
     W = np.empty((ngroups, _W_ROWS, LANES))
     dt = p[P_DT]
@@ -478,7 +479,7 @@ def _step_impl(x, actions, q_target, time, torque, substeps, phys, p, x_out, y, 
     for b in prange(nblocks):
         lo = b * BLOCK
         hi = min(n, lo + BLOCK)
-        nonfinite += _block(
+        nonfinite += step_block(
             lo, hi, x, actions, q_target, time, torque, substeps, phys, p, x_out, y, obs
         )
     return nonfinite
@@ -726,15 +727,21 @@ def step_checked(
         y,
         obs,
     )
-    if _chooser.run(n, args, model.substeps):
-        bad = np.flatnonzero(~np.all(np.isfinite(actions), axis=1))
-        if n == 1:
-            raise ValueError(f"action: must be finite, got {actions[0].tolist()}")
-        raise ValueError(
-            f"action: must be finite; {len(bad)} of {n} rows hold NaN/inf, e.g. row "
-            f"{bad[0]}: {actions[bad[0]].tolist()}"
-        )
+    if _step_serial(*args) if n < PARALLEL_MIN_BATCH else _chooser.run(n, args, model.substeps):
+        raise nonfinite_action_error(actions)
     return out, y, obs
+
+
+def nonfinite_action_error(actions: np.ndarray) -> ValueError:
+    """The error for actions ``(N, 4)`` that hold NaN or inf, naming a row."""
+    n = actions.shape[0]
+    bad = np.flatnonzero(~np.all(np.isfinite(actions), axis=1))
+    if n == 1:
+        return ValueError(f"action: must be finite, got {actions[0].tolist()}")
+    return ValueError(
+        f"action: must be finite; {len(bad)} of {n} rows hold NaN/inf, e.g. row "
+        f"{bad[0]}: {actions[bad[0]].tolist()}"
+    )
 
 
 def measure(

@@ -4,7 +4,7 @@
 :func:`~cmg_gym.transition.v1_observation` and :func:`~cmg_gym.transition.v1_outcome`
 (the numpy reference it is tested against, bit for bit): one call after the kernel's,
 instead of some forty numpy calls on rows of four, which cost eight times the step at
-one env. The arithmetic is the reference's, operation for operation and in the same
+one env; :func:`step` fuses it with the kernel's step for the nominal envs (one call). The arithmetic is the reference's, operation for operation and in the same
 order (numpy sums along a row from its first entry: ``(a0 + a1) + a2``; ``mean`` is
 that sum divided by the count; ``mod`` is Python's float ``%``), so the bits are the
 same. ``log1p`` is libm's (glibc) here and in numpy on this project's machines; numpy
@@ -23,7 +23,15 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from cmg_gym.kernel import BLOCK, VariantChooser, compiled_variant
+from cmg_gym.kernel import (
+    BLOCK,
+    PARALLEL_MIN_BATCH,
+    KernelModel,
+    VariantChooser,
+    compiled_variant,
+    nonfinite_action_error,
+    step_block,
+)
 from cmg_gym.layout import (
     ERR_ANGLE,
     ERR_Q,
@@ -31,6 +39,7 @@ from cmg_gym.layout import (
     OBS_SIZE,
     OBS_V1,
     OMEGA,
+    OUT_SIZE,
     SIGMA,
     V1_ATT_DEN,
     V1_ATT_SCALE,
@@ -208,4 +217,60 @@ def rows(
     """
     args = (y, y_seen, sensed, obs0, sigma0, action, previous, p, obs, terms, reward,
             applied, terminated)  # fmt: skip
-    _chooser.run(y.shape[0], args)
+    n = y.shape[0]
+    _chooser.serial(*args) if n < PARALLEL_MIN_BATCH else _chooser.run(n, args)
+
+
+def _step_impl(x, actions, q_target, time, torque, substeps, phys, params, x_out, y, obs0,
+               sigma0, previous, p, obs, terms, reward, applied, terminated):  # fmt: skip
+    n = x.shape[0]
+    nonfinite = 0
+    for b in prange((n + BLOCK - 1) // BLOCK):
+        lo = b * BLOCK
+        hi = min(n, lo + BLOCK)
+        nonfinite += step_block(lo, hi, x, actions, q_target, time, torque, substeps, phys,
+                                params, x_out, y, obs0)  # fmt: skip
+        _block(lo, hi, y, y, False, obs0, sigma0, actions, previous, p, obs, terms, reward,
+               applied, terminated)  # fmt: skip
+    return nonfinite
+
+
+_step_chooser = VariantChooser(
+    compiled_variant(_step_impl, parallel=False), compiled_variant(_step_impl, parallel=True)
+)
+
+
+def step(
+    x: np.ndarray,
+    actions: np.ndarray,
+    q_target: np.ndarray,
+    time: np.ndarray,
+    model: KernelModel,
+    torque: np.ndarray,
+    sigma0: np.ndarray,
+    previous: np.ndarray,
+    p: np.ndarray,
+    out: np.ndarray,
+    applied: np.ndarray,
+) -> tuple[np.ndarray, ...]:
+    """:func:`cmg_gym.kernel.step_checked` and :func:`rows` in one compiled call, block by
+    block (the nominal envs, whose observation is the truth's): the same bits as the two
+    calls, one dispatch and one pass over the rows fewer.
+
+    The arguments are those of the two (``out``: the new states; ``applied``: the clipped
+    actions, written; neither may be an input). Returns ``(y, obs, terms, reward,
+    terminated)``; ``ValueError`` on a NaN/inf action (``x`` and ``previous`` untouched).
+    """
+    n = x.shape[0]
+    y = np.empty((n, OUT_SIZE))
+    obs0 = np.empty((n, OBS_SIZE), dtype=np.float32)  # the kernel's v0 observation
+    obs = np.empty((n, OBS_V1.size), dtype=np.float32)
+    terms = np.empty((n, V1_TERMS))
+    reward = np.empty(n)
+    terminated = np.empty(n, dtype=np.bool_)
+    args = (x, actions, q_target, time, torque, model.substeps, model.phys, model.params, out,
+            y, obs0, sigma0, previous, p, obs, terms, reward, applied, terminated)  # fmt: skip
+    chooser = _step_chooser
+    if chooser.serial(*args) if n < PARALLEL_MIN_BATCH else chooser.run(n, args, model.substeps):
+        raise nonfinite_action_error(actions)
+    return y, obs, terms, reward, terminated

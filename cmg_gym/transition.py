@@ -121,6 +121,19 @@ def info(y: np.ndarray, time: Any, reward_terms: dict[str, np.ndarray]) -> dict[
     ``total_momentum_inertial``, ``singularity_measure``, ``attitude_error_deg``,
     ``reward_terms``; the shells add ``is_success`` where an episode ends.
     """
+    if y.ndim == 1:  # one row (the single env, every step): plain slices cost half
+        return {
+            "time": time,
+            "quaternion": y[L.Q],
+            "omega": y[L.OMEGA],
+            "gimbal_angles": y[L.SIGMA],
+            "gimbal_rates": y[L.RATES],
+            "cmg_momentum": y[L.CMG_H],
+            "total_momentum_inertial": y[L.TOTAL_H],
+            "singularity_measure": y[L.MEASURE],
+            "attitude_error_deg": y[L.ERR_ANGLE] * _DEG,
+            "reward_terms": reward_terms,
+        }
     return {
         "time": time,
         "quaternion": y[..., L.Q],
@@ -193,14 +206,27 @@ def v1_step(
         np.ascontiguousarray(sigma0), action, previous_action, config.v1_params, obs, terms,
         reward, applied, terminated,
     )  # fmt: skip
+    return obs, v1_rows_outcome(config, terms, reward, terminated, steps, single), applied
+
+
+def v1_rows_outcome(
+    config: Any,
+    terms: np.ndarray,
+    reward: np.ndarray,
+    terminated: np.ndarray,
+    steps: Any,
+    single: bool = False,
+) -> Outcome:
+    """The :class:`Outcome` of :mod:`cmg_gym.kernel_v1`'s ``terms`` ``(N, 7)``, ``reward``
+    and ``terminated`` ``(N,)`` after ``steps`` ``(N,)`` (``single``: one row and an int,
+    as Python scalars)."""
     names = _V1_NAMES if config.terminate_on_singularity is None else _V1_NAMES_TERMINATION
     if single:
         out = (float(reward[0]), bool(terminated[0]), steps >= config.max_steps,
                dict(zip(names, terms[0, : len(names)].tolist(), strict=True)))  # fmt: skip
-        return obs, tuple.__new__(Outcome, out), applied
+        return tuple.__new__(Outcome, out)
     reward_terms = {name: terms[:, j] for j, name in enumerate(names)}
-    truncated = np.asarray(steps) >= config.max_steps
-    return obs, Outcome(reward, terminated, truncated, reward_terms), applied
+    return Outcome(reward, terminated, steps >= config.max_steps, reward_terms)
 
 
 class V1Features(NamedTuple):

@@ -389,3 +389,49 @@ def test_compiled_v1_serial_and_threaded_variants_give_the_same_bits() -> None:
         outs.append(out)
     for a, b in zip(*outs, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_fused_v1_step_is_the_kernel_then_the_v1_rows_bit_for_bit() -> None:
+    from cmg_gym import kernel_v1
+
+    cfg = SlewConfigV1()
+    model = cfg.kernel_model
+    rng = np.random.default_rng(5)
+    n = 700
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    x = np.concatenate([q, rng.normal(size=(n, 3)) * 1e-2, rng.uniform(-4, 4, (n, 4))], axis=1)
+    qt = rng.normal(size=(n, 4))
+    qt /= np.linalg.norm(qt, axis=1, keepdims=True)
+    time = rng.uniform(0, 200, n)
+    action = rng.uniform(-1.5, 1.5, (n, 4)).astype(np.float32)
+    sigma0, previous = rng.uniform(-3, 3, (n, 4)), rng.uniform(-1, 1, (n, 4))
+    x_ref, y_ref, obs0 = K.step(x, action, qt, time, model=model)
+    obs_ref, out_ref, applied_ref = transition.v1_step(
+        cfg, y_ref, obs0, sigma0, action, previous, np.zeros(n, dtype=np.int64)
+    )
+    args = (x, action, qt, time, K.NO_TORQUE, model.substeps, model.phys, model.params)
+    for variant in (kernel_v1._step_chooser.serial, kernel_v1._step_chooser.parallel):
+        x_new, applied = np.empty_like(x), np.empty((n, 4))
+        out = (np.empty((n, 32)), np.empty((n, 18), np.float32), sigma0, previous, cfg.v1_params,
+               np.empty((n, 32), np.float32), np.empty((n, 7)), np.empty(n), applied,
+               np.empty(n, bool))  # fmt: skip
+        assert variant(*args, x_new, *out) == 0
+        y, _, _, _, _, obs, terms, reward, _, terminated = out
+        np.testing.assert_array_equal(x_new, x_ref)
+        np.testing.assert_array_equal(y, y_ref)
+        np.testing.assert_array_equal(obs, obs_ref)
+        np.testing.assert_array_equal(reward, out_ref.reward)
+        np.testing.assert_array_equal(terminated, out_ref.terminated)
+        np.testing.assert_array_equal(applied, applied_ref)
+        for j, name in enumerate(transition.V1_TERM_NAMES):
+            np.testing.assert_array_equal(terms[:, j], out_ref.reward_terms[name])
+    # a NaN action raises and leaves the inputs alone
+    bad = action.copy()
+    bad[3, 1] = np.nan
+    before = (x.copy(), previous.copy())
+    with pytest.raises(ValueError, match="row 3"):
+        kernel_v1.step(x, bad, qt, time, model, K.NO_TORQUE, sigma0, previous, cfg.v1_params,
+                       np.empty_like(x), np.empty((n, 4)))  # fmt: skip
+    np.testing.assert_array_equal(x, before[0])
+    np.testing.assert_array_equal(previous, before[1])
