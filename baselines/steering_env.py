@@ -19,6 +19,7 @@ Registered by ``import baselines``.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -227,14 +228,6 @@ def _gain(value: object) -> float:
     return v
 
 
-def _extra_info(
-    info: dict[str, Any], command: SteeringCommand, s: np.ndarray, single: bool
-) -> None:
-    pick = (lambda v: v[0]) if single else (lambda v: v)
-    info["commanded_torque"] = pick(command.torque)
-    info["null_motion"] = pick(s) if not single else float(s[0])
-
-
 class CMGSteeringEnv(gym.Env):
     r"""Steering only: the Eq. (18) regulator commands the torque, the agent the null motion.
 
@@ -335,21 +328,18 @@ class CMGSteeringEnv(gym.Env):
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._command is None:
             raise RuntimeError("step: call reset() before step()")
-        a = _check_action(action, (1,))[None, :]
-        rates, s = self.law.rates(self._command, a)
-        obs, reward, terminated, truncated, info = self.inner.step(
-            (rates[0] / self.law.max_rate).astype(np.float64)
-        )
-        _extra_info(info, self._command, s, single=True)
-        self._previous = np.clip(a[:, 0], -1.0, 1.0).astype(np.float64)
-        self._command = self.law.command(obs[None, :])
-        return (
-            self.law.observation(obs[None, :], self._command, self._previous)[0],
-            reward,
-            terminated,
-            truncated,
-            info,
-        )
+        a = _check_action(action, (1,))
+        law = self.law
+        rates, s = law.rates(self._command, a[None, :])
+        obs, reward, terminated, truncated, info = self.inner.step(rates[0] / law.max_rate)
+        info["commanded_torque"] = self._command.torque[0]
+        info["null_motion"] = float(s[0])
+        v = float(a[0])  # the clipped action (scalars: np.clip costs a tenth of the step)
+        self._previous = np.array([-1.0 if v < -1.0 else (1.0 if v > 1.0 else v)])
+        row = obs[None, :]
+        self._command = law.command(row)
+        steering_obs = law.observation(row, self._command, self._previous)[0]
+        return steering_obs, reward, terminated, truncated, info
 
 
 def _check_action(action: Any, shape: tuple[int, ...]) -> np.ndarray:
@@ -359,7 +349,7 @@ def _check_action(action: Any, shape: tuple[int, ...]) -> np.ndarray:
     a = a.astype(np.float64)
     if a.shape != shape:
         raise ValueError(f"action: expected shape {shape}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not (math.isfinite(a[0]) if a.size == 1 else np.all(np.isfinite(a))):
         raise ValueError(f"action: must be finite, got {a.tolist()}")
     return a
 
@@ -426,7 +416,7 @@ class CMGSteeringVectorEnv(VectorEnv):
         obs, rewards, terminated, truncated, info = self.inner.step(rates / self.law.max_rate)
         if self.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP:
             self._ended = terminated | truncated
-        _extra_info(info, self._command, s, single=False)
+        info["commanded_torque"], info["null_motion"] = self._command.torque, s
         self._previous = np.where(restart, 0.0, np.clip(a[:, 0], -1.0, 1.0))
         if "final_obs" in info:  # SAME_STEP: the ended envs already show their next episode
             self._previous[info["_final_obs"]] = 0.0

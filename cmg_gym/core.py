@@ -51,6 +51,13 @@ class SlewBatch:
         self.sigma0 = np.zeros((n, 4))
         self.previous_action = np.zeros((n, 4))
         self._action_spare = np.zeros((n, 4))  # the single env's next previous_action
+        # the single v1 env's scratch for kernel_v1.step (its outcome is turned into scalars)
+        self._work = (
+            np.empty((n, L.OBS_SIZE), dtype=np.float32),
+            np.empty((n, kernel_v1.V1_TERMS)),
+            np.empty(n),
+            np.empty(n, dtype=bool),
+        )
         self.single_steps = 0
 
     def reset(
@@ -177,6 +184,7 @@ class SlewBatch:
             y, obs, terms, reward, terminated = kernel_v1.step(
                 self.x, actions, self.q_target, self._time, self._model, NO_TORQUE,
                 self.sigma0, self.previous_action, cfg.v1_params, self._x_spare, applied,
+                self._work,
             )  # fmt: skip
             out = transition.v1_rows_outcome(cfg, terms, reward, terminated, k, single=True)
             self._action_spare, self.previous_action = self.previous_action, applied

@@ -252,22 +252,25 @@ def step(
     p: np.ndarray,
     out: np.ndarray,
     applied: np.ndarray,
+    work: tuple[np.ndarray, ...] | None = None,
 ) -> tuple[np.ndarray, ...]:
     """:func:`cmg_gym.kernel.step_checked` and :func:`rows` in one compiled call, block by
     block (the nominal envs, whose observation is the truth's): the same bits as the two
     calls, one dispatch and one pass over the rows fewer.
 
     The arguments are those of the two (``out``: the new states; ``applied``: the clipped
-    actions, written; neither may be an input). Returns ``(y, obs, terms, reward,
+    actions, written; neither may be an input); ``work``: arrays to reuse for the v0
+    observation ``(N, 18)`` float32, ``terms``, ``reward`` and ``terminated`` (for a caller
+    that hands none of them out), else new ones. Returns ``(y, obs, terms, reward,
     terminated)``; ``ValueError`` on a NaN/inf action (``x`` and ``previous`` untouched).
     """
     n = x.shape[0]
     y = np.empty((n, OUT_SIZE))
-    obs0 = np.empty((n, OBS_SIZE), dtype=np.float32)  # the kernel's v0 observation
     obs = np.empty((n, OBS_V1.size), dtype=np.float32)
-    terms = np.empty((n, V1_TERMS))
-    reward = np.empty(n)
-    terminated = np.empty(n, dtype=np.bool_)
+    if work is None:
+        work = (np.empty((n, OBS_SIZE), dtype=np.float32), np.empty((n, V1_TERMS)),
+                np.empty(n), np.empty(n, dtype=np.bool_))  # fmt: skip
+    obs0, terms, reward, terminated = work  # obs0: the kernel's v0 observation
     args = (x, actions, q_target, time, torque, model.substeps, model.phys, model.params, out,
             y, obs0, sigma0, previous, p, obs, terms, reward, applied, terminated)  # fmt: skip
     chooser = _step_chooser
