@@ -221,9 +221,32 @@ def coerce(name: str, value: object) -> Any:
 # -- per-episode draws and the per-step functions ----------------------------------
 
 
-def _random_unit(rng: np.random.Generator) -> np.ndarray:
-    v = rng.normal(size=3)
-    return v / np.linalg.norm(v)
+def _unit_rows(v: np.ndarray) -> np.ndarray:
+    """Rows ``(k, 3)`` divided by their norms, summed in a fixed order (numpy's norm of
+    one vector goes through BLAS, whose order depends on the machine; this is the order
+    it took here)."""
+    return v / np.sqrt((v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1]) + v[:, 2] * v[:, 2])[:, None]
+
+
+def _draw_inertia(gens: list[np.random.Generator], nominal: np.ndarray, size: float) -> np.ndarray:
+    """:class:`ModelUncertainty`'s inertias ``(k, 3, 3)``, one per generator: ``D I0 D`` with
+    ``D = diag(sqrt(1 + u))``, drawn again (up to 100 times) until the principal moments
+    obey the triangle inequality; each round draws only for the envs still rejected."""
+    k = len(gens)
+    out = np.empty((k, 3, 3))
+    pending = np.arange(k)
+    for _ in range(100):
+        d = np.sqrt(1.0 + np.array([gens[i].uniform(-size, size, 3) for i in pending]))
+        candidates = nominal * (d[:, :, None] * d[:, None, :])  # I0 * outer(d, d)
+        e = np.linalg.eigvalsh(candidates)
+        out[pending] = candidates
+        ok = (e[:, 0] > 0) & (e[:, 0] + e[:, 1] >= e[:, 2])
+        pending = pending[~ok]
+        if len(pending) == 0:
+            break
+    for i in pending:  # never accepted: the last draw, if it is a rigid body at all
+        Spacecraft(out[i])
+    return out
 
 
 def _small_rotation(rotvec: np.ndarray) -> np.ndarray:
@@ -275,55 +298,62 @@ class TaskState:
     # -- reset -------------------------------------------------------------
 
     def draw(self, idx: np.ndarray, rngs: list[np.random.Generator]) -> None:
-        """New episodes for envs ``idx``, each drawing from ``rngs[i]`` (after the scenario)."""
+        """New episodes for envs ``idx``, each drawing from ``rngs[i]`` (after the scenario).
+
+        One feature at a time for all of them: each env draws from its own generator in
+        the order of the features below, as the single env does, and the arithmetic runs
+        over the batch (row by row the same operations, so the same bits)."""
         cfg = self.config
         steps = cfg.max_steps
         self._model = None
-        for i in idx:
-            rng = rngs[i]
-            u = self.uncertainty
-            if u:
-                inertia = cfg.spacecraft.inertia
-                for _ in range(100):
-                    d = np.sqrt(1.0 + rng.uniform(-u.inertia, u.inertia, 3))
-                    inertia = cfg.spacecraft.inertia * np.outer(d, d)
-                    e = np.linalg.eigvalsh(inertia)
-                    if e[0] > 0 and e[0] + e[1] >= e[2]:
-                        break
-                h = cfg.cluster.wheel_momentum * (
-                    1.0 + rng.uniform(-u.wheel_momentum, u.wheel_momentum)
-                )
-                delta = cfg.cluster.pyramid_angle + math.radians(
-                    rng.uniform(-u.pyramid_angle_deg, u.pyramid_angle_deg))  # fmt: skip
-                sc = Spacecraft(inertia)
-                self.inertia[i], self.wheel_momentum[i], self.pyramid_angle[i] = inertia, h, delta
-                self.phys[i] = cfg.kernel_model.physical_row(inertia, sc.inertia_inv, h, delta)
-            s = self.sensing
-            if s:
-                self.att_bias[i] = math.radians(s.attitude_bias_deg) * _random_unit(rng)
-                self.rate_bias[i] = s.rate_bias * _random_unit(rng)
-                z = rng.normal(size=(steps + 1, 6))
-                z[:, :3] *= math.radians(s.attitude_noise_deg)
-                z[:, 3:] *= s.rate_noise
-                self.noise[i] = z
-            dist = self.disturbance
-            if dist:
-                self.torque_const[i] = dist.constant_torque * _random_unit(rng)
-                self.nadir[i] = _random_unit(rng)
-            a = self.actuator
-            if a:
-                self.applied[i] = 0.0
-                self.rate_noise[i] = a.rate_noise * rng.normal(size=(steps, 4))
-            f = self.fault
-            if f:
-                hit = rng.uniform() < f.probability
-                gimbal = int(rng.integers(4))
-                t = rng.uniform(f.time_min, f.time_max)
-                self.fault_gimbal[i] = gimbal if hit else -1
-                # the fault acts from the first interval that starts at or after t
-                self.fault_step[i] = (
-                    int(math.ceil(t / cfg.dt - 1e-9)) if hit else np.iinfo(np.int64).max
-                )
+        gens = [rngs[i] for i in idx]
+        u = self.uncertainty
+        if u:
+            inertia = _draw_inertia(gens, cfg.spacecraft.inertia, u.inertia)
+            dh = np.array([g.uniform(-u.wheel_momentum, u.wheel_momentum) for g in gens])
+            h = cfg.cluster.wheel_momentum * (1.0 + dh)
+            offset = [g.uniform(-u.pyramid_angle_deg, u.pyramid_angle_deg) for g in gens]
+            delta = cfg.cluster.pyramid_angle + np.array([math.radians(v) for v in offset])
+            self.inertia[idx], self.wheel_momentum[idx], self.pyramid_angle[idx] = inertia, h, delta
+            phys = self.phys
+            phys[idx, L.PHYS_J] = inertia.reshape(-1, 9)
+            phys[idx, L.PHYS_JINV] = np.linalg.inv(inertia).reshape(-1, 9)  # as Spacecraft's
+            phys[idx, L.PHYS_H] = h
+            # libm's, as KernelModel.physical_row
+            phys[idx, L.PHYS_COS_DELTA] = [math.cos(d) for d in delta]
+            phys[idx, L.PHYS_SIN_DELTA] = [math.sin(d) for d in delta]
+        s = self.sensing
+        if s:
+            att, rate = np.empty((len(idx), 3)), np.empty((len(idx), 3))
+            for j, (i, g) in enumerate(zip(idx, gens, strict=True)):
+                att[j], rate[j] = g.normal(size=3), g.normal(size=3)
+                self.noise[i] = g.normal(size=(steps + 1, 6))
+            self.att_bias[idx] = math.radians(s.attitude_bias_deg) * _unit_rows(att)
+            self.rate_bias[idx] = s.rate_bias * _unit_rows(rate)
+            self.noise[idx, :, :3] *= math.radians(s.attitude_noise_deg)
+            self.noise[idx, :, 3:] *= s.rate_noise
+        dist = self.disturbance
+        if dist:
+            torque, nadir = np.empty((len(idx), 3)), np.empty((len(idx), 3))
+            for j, g in enumerate(gens):
+                torque[j], nadir[j] = g.normal(size=3), g.normal(size=3)
+            self.torque_const[idx] = dist.constant_torque * _unit_rows(torque)
+            self.nadir[idx] = _unit_rows(nadir)
+        a = self.actuator
+        if a:
+            self.applied[idx] = 0.0
+            for i, g in zip(idx, gens, strict=True):
+                self.rate_noise[i] = g.normal(size=(steps, 4))
+            self.rate_noise[idx] *= a.rate_noise
+        f = self.fault
+        if f:
+            draws = np.array([(g.uniform(), g.integers(4), g.uniform(f.time_min, f.time_max))
+                              for g in gens])  # fmt: skip
+            hit = draws[:, 0] < f.probability
+            self.fault_gimbal[idx] = np.where(hit, draws[:, 1].astype(np.int64), -1)
+            # the fault acts from the first interval that starts at or after t
+            first = np.ceil(draws[:, 2] / cfg.dt - 1e-9).astype(np.int64)
+            self.fault_step[idx] = np.where(hit, first, np.iinfo(np.int64).max)
 
     def model(self, rows: Any = None) -> Any:
         """The kernel model of envs ``rows`` (default all): their drawn physical rows."""
