@@ -349,7 +349,7 @@ def _check_action(action: Any, shape: tuple[int, ...]) -> np.ndarray:
     a = a.astype(np.float64)
     if a.shape != shape:
         raise ValueError(f"action: expected shape {shape}, got {a.shape}")
-    if not (math.isfinite(a[0]) if a.size == 1 else np.all(np.isfinite(a))):
+    if not (math.isfinite(a.flat[0]) if a.size == 1 else np.all(np.isfinite(a))):
         raise ValueError(f"action: must be finite, got {a.tolist()}")
     return a
 

@@ -22,9 +22,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
-from cmg_gym.kernel import sincos
+from cmg_gym.kernel import (
+    BLOCK,
+    PARALLEL_MIN_BATCH,
+    VariantChooser,
+    compiled_variant,
+    sincos,
+)
 from cmg_gym.layout import OBS_V1
 
 # -- the law's parameter vector -----------------------------------------------------
@@ -138,9 +144,8 @@ def _solve3(a, b):
 
 
 @njit(cache=True, error_model="numpy")
-def command(observation, p, out):
-    """The law's command at each observed state: ``observation`` ``(N, >= 32)`` (v1
-    observations, float32 or float64) in, rows of ``out`` ``(N, COMMAND_SIZE)`` written."""
+def _command_rows(lo, hi, observation, p, out):
+    """Rows ``lo:hi`` of :func:`command`."""
     k, k1, fraction = p[P_K], p[P_K1], p[P_FRACTION]
     inertia = p[P_INERTIA : P_INERTIA + 9]
     h, cd, sd = p[P_H], p[P_COS_DELTA], p[P_SIN_DELTA]
@@ -150,7 +155,7 @@ def command(observation, p, out):
     a, adj = np.empty((3, 3)), np.empty((3, 3))
     y, torque = np.empty(3), np.empty(3)
     pr, n_hat = np.empty(4), np.empty(4)  # the pseudoinverse rates and the null vector
-    for row in range(observation.shape[0]):
+    for row in range(lo, hi):
         o = observation[row]
         # decode_observation: the error quaternion normalized, omega, sigma = atan2(sin, cos)
         e0, e1, e2, e3 = np.float64(o[0]), np.float64(o[1]), np.float64(o[2]), np.float64(o[3])
@@ -285,6 +290,29 @@ def command(observation, p, out):
         out[row, LOWER], out[row, UPPER] = lo, hi
         out[row, MEASURE_SLOPE] = slope
         out[row, BASE] = -gain * home
+
+
+def _command_impl(observation, p, out):
+    n = observation.shape[0]
+    for b in prange((n + BLOCK - 1) // BLOCK):
+        lo = b * BLOCK
+        _command_rows(lo, min(n, lo + BLOCK), observation, p, out)
+
+
+_chooser = VariantChooser(
+    compiled_variant(_command_impl, parallel=False),
+    compiled_variant(_command_impl, parallel=True),
+)
+
+
+def command(observation: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
+    """The law's command at each observed state: ``observation`` ``(N, >= 32)`` (v1
+    observations, float32 or float64) in, rows of ``out`` ``(N, COMMAND_SIZE)`` written.
+    Rows are independent; from :data:`cmg_gym.kernel.PARALLEL_MIN_BATCH` rows the work may
+    be threaded over blocks (:class:`cmg_gym.kernel.VariantChooser`), with the same bits."""
+    n = observation.shape[0]
+    args = (observation, p, out)
+    _chooser.serial(*args) if n < PARALLEL_MIN_BATCH else _chooser.run(n, args)
 
 
 @njit(cache=True, error_model="numpy")

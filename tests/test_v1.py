@@ -435,3 +435,39 @@ def test_fused_v1_step_is_the_kernel_then_the_v1_rows_bit_for_bit() -> None:
                        np.empty_like(x), np.empty((n, 4)))  # fmt: skip
     np.testing.assert_array_equal(x, before[0])
     np.testing.assert_array_equal(previous, before[1])
+
+
+def test_compiled_steering_law_serial_and_threaded_variants_give_the_same_bits() -> None:
+    from baselines import steering_kernel
+
+    obs, law = _steering_states(8, 60, 4)
+    outs = []
+    for variant in (steering_kernel._chooser.serial, steering_kernel._chooser.parallel):
+        out = np.empty((len(obs), steering_kernel.COMMAND_SIZE))
+        variant(obs, law.params, out)
+        outs.append(out)
+    assert len(obs) > 300  # several blocks
+    np.testing.assert_array_equal(outs[0], outs[1])
+
+
+@pytest.mark.parametrize("num_envs", [None, 1, 3])
+def test_steering_envs_check_actions_before_stepping(num_envs: int | None) -> None:
+    if num_envs is None:
+        env = gym.make("CMGSteering-v0").unwrapped
+        shape = (1,)
+    else:
+        env = gym.make_vec("CMGSteering-v0", num_envs=num_envs)
+        shape = (num_envs, 1)
+    env.reset(seed=0)
+    before = env.inner.unwrapped._batch.x.copy()
+    bad = np.zeros(shape)
+    bad.flat[-1] = np.nan
+    with pytest.raises(ValueError, match="must be finite"):
+        env.step(bad)
+    with pytest.raises(ValueError, match="expected shape"):
+        env.step(np.zeros((*shape, 2)))
+    with pytest.raises(ValueError, match="real numbers"):
+        env.step(np.full(shape, "a"))
+    np.testing.assert_array_equal(env.inner.unwrapped._batch.x, before)
+    out = env.step(np.zeros(shape, dtype=np.float32))  # and a good one steps
+    assert np.all(np.isfinite(out[1]))
