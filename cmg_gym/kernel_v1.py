@@ -2,14 +2,17 @@
 
 :func:`rows` is the compiled form of :func:`cmg_gym.transition.v1_features`,
 :func:`~cmg_gym.transition.v1_observation` and :func:`~cmg_gym.transition.v1_outcome`
-(the numpy reference it is tested against, bit for bit): one call after the kernel's,
-instead of some forty numpy calls on rows of four, which cost eight times the step at
-one env; :func:`step` fuses it with the kernel's step for the nominal envs (one call). The arithmetic is the reference's, operation for operation and in the same
-order (numpy sums along a row from its first entry: ``(a0 + a1) + a2``; ``mean`` is
-that sum divided by the count; ``mod`` is Python's float ``%``), so the bits are the
-same. ``log1p`` is libm's (glibc) here and in numpy on this project's machines; numpy
-takes SVML's on AVX-512 machines, where the compiled path keeps libm's and so the
-recorded digests.
+(the numpy reference it is tested against, bit for bit): one call instead of some forty
+numpy calls on rows of four, which cost eight times the physics step at one env.
+:func:`step` runs the kernel's step and these rows block by block in one call, for the
+nominal envs (with task features the observation is made of the measured rows, which
+the numpy sensing step produces in between: there :func:`rows` runs after it).
+
+The arithmetic is the reference's, operation for operation and in the same order (numpy
+sums along a row from its first entry, ``(a0 + a1) + a2``; ``mean`` is that sum divided
+by the count; ``mod`` is ``fmod`` and the divisor's sign), so the bits are the same.
+``log1p`` is libm's, as numpy's on this project's machines; numpy takes SVML's on
+AVX-512 machines, where the compiled path keeps libm's, and so the recorded digests.
 
 The parameters are one float vector (:data:`cmg_gym.layout.V1_PARAM_SIZE` entries, built
 by :class:`cmg_gym.config.SlewConfigV1` as ``v1_params``), computed in Python as the
