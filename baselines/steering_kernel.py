@@ -10,8 +10,10 @@ formulas are those of :class:`baselines.steering_env.SteeringLaw`'s numpy refere
 differ from it by rounding only (numpy's small products go through BLAS and its solve
 through LAPACK, here explicit sums and Gaussian elimination with partial pivoting):
 within 1e-12 rad/s in the rates (``tests/test_v1.py``). Every row is computed alone, so
-a sub-env's rates do not depend on the batch. Only IEEE arithmetic, ``sqrt`` and libm's
-``atan2`` (decoding the gimbal angles from the observed sines and cosines) are used.
+a sub-env's rates do not depend on the batch. Only IEEE arithmetic and ``sqrt`` are used
+(the sines and cosines of the observed gimbal angles are the observed pairs normalized,
+where the reference decodes the angle with ``atan2`` and takes its sine and cosine), and
+LAPACK's least squares only at an exactly singular ``C``.
 
 The law's parameters are one float vector (:func:`law_parameters`); a command is one
 row of :data:`COMMAND_SIZE` floats (columns :data:`TORQUE` ...).
@@ -29,7 +31,6 @@ from cmg_gym.kernel import (
     PARALLEL_MIN_BATCH,
     VariantChooser,
     compiled_variant,
-    sincos,
 )
 from cmg_gym.layout import OBS_V1
 
@@ -152,6 +153,7 @@ def _command_rows(lo, hi, observation, p, out):
     max_rate, gain = p[P_MAX_RATE], p[P_RETURN_GAIN]
     s, c = np.empty(4), np.empty(4)
     cn = np.empty((3, 4))  # unit Jacobian Cn = C / h
+    cm = np.empty((3, 4))  # C = h Cn
     a, adj = np.empty((3, 3)), np.empty((3, 3))
     y, torque = np.empty(3), np.empty(3)
     pr, n_hat = np.empty(4), np.empty(4)  # the pseudoinverse rates and the null vector
@@ -161,7 +163,10 @@ def _command_rows(lo, hi, observation, p, out):
         e0, e1, e2, e3 = np.float64(o[0]), np.float64(o[1]), np.float64(o[2]), np.float64(o[3])
         w0, w1, w2 = np.float64(o[4]), np.float64(o[5]), np.float64(o[6])
         for j in range(4):
-            s[j], c[j] = sincos(math.atan2(np.float64(o[_SIN + j]), np.float64(o[_COS + j])))
+            # sin and cos of atan2(s, c): the observed pair normalized (no atan2 and sincos)
+            sj, cj = np.float64(o[_SIN + j]), np.float64(o[_COS + j])
+            r = math.sqrt(sj * sj + cj * cj)
+            s[j], c[j] = sj / r, cj / r
         norm = math.sqrt(((e0 * e0 + e1 * e1) + e2 * e2) + e3 * e3)
         e0, e1, e2, e3 = e0 / norm, e1 / norm, e2 / norm, e3 / norm
         # RegulatorPolicy.intermediate_error: the commanded body momentum I (k / k1) e_v
@@ -196,6 +201,9 @@ def _command_rows(lo, hi, observation, p, out):
             cn[2, j] = sd * c[j]
         cn[0, 0], cn[0, 1], cn[0, 2], cn[0, 3] = -cd * c[0], s[1], cd * c[2], -s[3]
         cn[1, 0], cn[1, 1], cn[1, 2], cn[1, 3] = -s[0], -cd * c[1], s[2], cd * c[3]
+        for r in range(3):
+            for j in range(4):
+                cm[r, j] = h * cn[r, j]
         # Eq. (18) with a constant target: tau = -k I H(q) q_ref + k1 I omega - omega x (I omega + h)
         lx = inertia[0] * w0 + inertia[1] * w1 + inertia[2] * w2 + hx
         ly = inertia[3] * w0 + inertia[4] * w1 + inertia[5] * w2 + hy
@@ -211,14 +219,14 @@ def _command_rows(lo, hi, observation, p, out):
             for col in range(3):
                 acc = 0.0
                 for j in range(4):
-                    acc += (h * cn[r, j]) * (h * cn[col, j])
+                    acc += cm[r, j] * cm[col, j]
                 a[r, col] = acc
             y[r] = torque[r]
         if _solve3(a, y):
             for j in range(4):
-                pr[j] = (h * cn[0, j]) * y[0] + (h * cn[1, j]) * y[1] + (h * cn[2, j]) * y[2]
+                pr[j] = cm[0, j] * y[0] + cm[1, j] * y[1] + cm[2, j] * y[2]
         else:  # an exactly singular C: least squares, as the reference
-            pinv = np.linalg.pinv(h * cn)
+            pinv = np.linalg.pinv(cm)
             for j in range(4):
                 pr[j] = pinv[j, 0] * torque[0] + pinv[j, 1] * torque[1] + pinv[j, 2] * torque[2]
         # limit_gimbal_rates: scale uniformly to the rate limit
@@ -231,9 +239,9 @@ def _command_rows(lo, hi, observation, p, out):
         for i in range(4):
             j0, j1, j2 = _OTHER_COLUMNS[i, 0], _OTHER_COLUMNS[i, 1], _OTHER_COLUMNS[i, 2]
             det = _det3(
-                h * cn[0, j0], h * cn[0, j1], h * cn[0, j2],
-                h * cn[1, j0], h * cn[1, j1], h * cn[1, j2],
-                h * cn[2, j0], h * cn[2, j1], h * cn[2, j2],
+                cm[0, j0], cm[0, j1], cm[0, j2],
+                cm[1, j0], cm[1, j1], cm[1, j2],
+                cm[2, j0], cm[2, j1], cm[2, j2],
             )  # fmt: skip
             n_hat[i] = -det if i % 2 == 1 else det
             nn += n_hat[i] * n_hat[i]
