@@ -18,11 +18,10 @@ from typing import Any
 import numpy as np
 
 from cmg_gym import kernel as K
+from cmg_gym import kernel_v1, transition
 from cmg_gym import layout as L
-from cmg_gym import transition
-from cmg_gym.config import SlewConfig, pack_states
+from cmg_gym.config import SlewConfig
 from cmg_gym.kernel import NO_TORQUE
-from cmg_gym.scenarios import InitialCondition
 from cmg_gym.tasks import TaskState
 
 
@@ -51,15 +50,23 @@ class SlewBatch:
         # v1: each episode's initial gimbal angles and the previous step's action
         self.sigma0 = np.zeros((n, 4))
         self.previous_action = np.zeros((n, 4))
+        self._action_spare = np.zeros((n, 4))  # the single env's next previous_action
+        # the single v1 env's scratch for kernel_v1.step (its outcome is turned into scalars)
+        self._work = (
+            np.empty((n, L.OBS_SIZE), dtype=np.float32),
+            np.empty((n, kernel_v1.V1_TERMS)),
+            np.empty(n),
+            np.empty(n, dtype=bool),
+        )
         self.single_steps = 0
 
     def reset(
-        self, idx: np.ndarray, ics: list[InitialCondition], rngs: list[np.random.Generator]
+        self, idx: np.ndarray, x: np.ndarray, qt: np.ndarray, rngs: list[np.random.Generator]
     ) -> None:
-        """Start new episodes in envs ``idx`` from initial conditions ``ics`` (one each);
-        task features draw their episode from ``rngs[i]`` after the scenario did."""
+        """Start new episodes in envs ``idx`` from packed initial states ``x`` ``(k, 11)`` and
+        targets ``qt`` ``(k, 4)`` (:meth:`cmg_gym.config.SlewConfig.initial_states`); task
+        features draw their episode from ``rngs[i]`` after the scenario did."""
         cfg = self.config
-        x, qt = pack_states(ics)
         n = len(idx)
         model = self._model
         if self.task is not None:
@@ -73,8 +80,10 @@ class SlewBatch:
         if cfg.version == 1:
             self.sigma0[idx] = x[:, L.SIGMA]
             self.previous_action[idx] = 0.0
-            f = transition.v1_features(cfg, y_seen, x[:, L.SIGMA])
-            obs = transition.v1_observation(cfg, y_seen, obs, f, np.zeros((n, 4)))
+            zeros = np.zeros((n, 4))
+            obs = transition.v1_step(
+                cfg, y, obs, x[:, L.SIGMA], zeros, zeros, 0, None if y_seen is y else y_seen
+            )[0]
         self.x[idx], self.q_target[idx], self.steps[idx] = x, qt, 0
         self.single_steps = int(self.steps[0])  # steps of env 0 as an int (the single env's)
         # Copy on write: earlier observations and infos handed out are views of these.
@@ -90,51 +99,29 @@ class SlewBatch:
         of shape ``(N,)`` each, or (``single``, N = 1) as scalars: the single env's."""
         cfg = self.config
         task = self.task
-        if single and task is None and cfg.version == 0:
-            return self._step_single_v0(actions)
+        if single and task is None:
+            return self._step_single(actions)
         steps = self.steps + 1
         np.multiply(steps, cfg.dt, out=self._time)
         if task is None:
             # this batch's own arrays (shapes fixed at construction), the actions checked
             # by the shell: the kernel's argument checks can be skipped
-            applied = actions
-            x_new, y, obs = K.step_checked(
-                self.x, actions, self.q_target, self._time, self._model, NO_TORQUE,
-                self._x_spare,
-            )  # fmt: skip
-        else:
-            applied = task.actuate(actions, steps)
-            x_new, y, obs = K.step(
-                self.x,
-                applied,
-                self.q_target,
-                self._time,
-                model=task.model(),
-                torque=task.torque(self.x),
-                out=self._x_spare,
-            )
-        y_seen = y
-        if task is not None:
-            task.commit(applied)
-            y_seen, obs = task.sense(y, obs, steps)
-        if cfg.version == 1:
-            a = np.clip(applied, -1.0, 1.0).astype(np.float64)
-            f = transition.v1_features(cfg, y, self.sigma0)
-            out = transition.v1_outcome(cfg, y, f, steps, a, self.previous_action)
-            if y_seen is not y:
-                f = transition.v1_features(cfg, y_seen, self.sigma0)
-            obs = transition.v1_observation(cfg, y_seen, obs, f, a)
-            self.previous_action = a
-            if single:
-                out = transition.Outcome(
-                    out.reward[0], out.terminated[0], out.truncated[0],
-                    {k: v[0] for k, v in out.reward_terms.items()},
+            x_new = self._x_spare
+            if cfg.version == 1:  # the kernel and the v1 rows in one call
+                applied = np.empty((self.n, 4))
+                y, obs, terms, reward, terminated = kernel_v1.step(
+                    self.x, actions, self.q_target, self._time, self._model, NO_TORQUE,
+                    self.sigma0, self.previous_action, cfg.v1_params, x_new, applied,
                 )  # fmt: skip
-        elif single:
-            # the same rules on the one row: scalars, without the cost of (1,)-arrays
-            out = transition.outcome(cfg, y[0], int(steps[0]))
+                self.previous_action = applied
+                out = transition.v1_rows_outcome(cfg, terms, reward, terminated, steps)
+            else:
+                _, y, obs = K.step_checked(
+                    self.x, actions, self.q_target, self._time, self._model, NO_TORQUE, x_new
+                )
+                out = transition.outcome(cfg, y, steps)
         else:
-            out = transition.outcome(cfg, y, steps)
+            out, x_new, y, obs = self._step_task(actions, steps, single)
         if hold is not None and hold.any():
             keep = ~hold
             y = np.where(keep[:, None], y, self.y)
@@ -149,17 +136,65 @@ class SlewBatch:
         self.single_steps = int(steps[0])
         return out
 
-    def _step_single_v0(self, actions: np.ndarray) -> transition.Outcome:
-        """:meth:`step` for one nominal CMGSlew-v0 env: the same calls on Python scalars
-        (the single env's hot path, about half the cost of the batched bookkeeping)."""
+    def _step_task(
+        self, actions: np.ndarray, steps: np.ndarray, single: bool
+    ) -> tuple[transition.Outcome, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`step` with task features: ``(outcome, x_new, y, obs)``. The actuator
+        shapes the rates, the kernel runs with the drawn model and the disturbance, and
+        the observation is made of the measured rows."""
+        cfg = self.config
+        task = self.task
+        assert task is not None
+        applied = task.actuate(actions, steps)
+        x_new, y, obs = K.step(
+            self.x,
+            applied,
+            self.q_target,
+            self._time,
+            model=task.model(),
+            torque=task.torque(self.x),
+            out=self._x_spare,
+        )
+        task.commit(applied)
+        y_seen, obs = task.sense(y, obs, steps)
+        if cfg.version == 1:
+            obs, out, self.previous_action = transition.v1_step(
+                cfg, y, obs, self.sigma0, applied, self.previous_action,
+                int(steps[0]) if single else steps, None if y_seen is y else y_seen, single,
+            )  # fmt: skip
+        elif single:
+            # the same rules on the one row: scalars, without the cost of (1,)-arrays
+            out = transition.outcome(cfg, y[0], int(steps[0]))
+        else:
+            out = transition.outcome(cfg, y, steps)
+        return out, x_new, y, obs
+
+    def _step_single(self, actions: np.ndarray) -> transition.Outcome:
+        """:meth:`step` for one nominal env: the same calls on Python scalars (the single
+        env's hot path, about half the cost of the batched bookkeeping)."""
+        cfg = self.config
         k = self.single_steps + 1
-        self._time[0] = k * self.config.dt
+        self._time[0] = k * cfg.dt
         # the arrays are this batch's own (shapes fixed at construction), the actions
         # checked by the shell: the kernel's argument checks can be skipped
-        x_new, y, obs = K.step_checked(
-            self.x, actions, self.q_target, self._time, self._model, NO_TORQUE, self._x_spare
-        )
-        out = transition.outcome(self.config, y[0], k)
+        if cfg.version == 1:
+            # the kernel and the v1 rows in one call; two action buffers in turn, as the
+            # states (the clipped action is not handed out)
+            applied = self._action_spare
+            y, obs, terms, reward, terminated = kernel_v1.step(
+                self.x, actions, self.q_target, self._time, self._model, NO_TORQUE,
+                self.sigma0, self.previous_action, cfg.v1_params, self._x_spare, applied,
+                self._work,
+            )  # fmt: skip
+            out = transition.v1_rows_outcome(cfg, terms, reward, terminated, k, single=True)
+            self._action_spare, self.previous_action = self.previous_action, applied
+        else:
+            x_new, y, obs = K.step_checked(
+                self.x, actions, self.q_target, self._time, self._model, NO_TORQUE,
+                self._x_spare,
+            )  # fmt: skip
+            out = transition.outcome(cfg, y[0], k)
+        x_new = self._x_spare
         self._x_spare, self.x = self.x, x_new
         self.y, self.obs = y, obs
         self.steps[0] = self.single_steps = k

@@ -22,7 +22,7 @@ gives up on the runtime alias checks). Scalar loops only copy between the caller
 ``(N, k)`` arrays and ``W``. A short last group is padded with copies of its last
 env, so every env, N = 1 included, runs the same vector instructions and results
 do not depend on N. The sines and cosines use a branch-free Cody-Waite reduction
-and fdlibm's polynomials (:func:`_sincos`) since libm calls do not vectorize.
+and fdlibm's polynomials (:func:`sincos`) since libm calls do not vectorize.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 import time as _time
 import types
+from typing import Any
 
 import numba
 import numpy as np
@@ -67,13 +68,13 @@ from cmg_gym.layout import (
 )
 
 PARALLEL_MIN_BATCH = 256
-"""From this batch size the kernel may thread over blocks (see :class:`_VariantChooser`).
+"""From this batch size the kernel may thread over blocks (see :class:`VariantChooser`).
 Threads start to pay near 128 envs on 2 cores; below 256 the gain is not worth timing."""
 
 LANES = 4
 """Envs per SIMD group (4 float64 = one 256-bit register)."""
 
-_BLOCK = 64
+BLOCK = 64
 """Envs per parallel task (a multiple of ``LANES``); its scratch stays in L1/L2."""
 
 # No fast-math flags: with FMA contraction or reassociation allowed, LLVM's choices depend on
@@ -115,7 +116,7 @@ _AT9, _AT10 = -3.65315727442169155270e-02, 1.62858201153657823623e-02
 
 
 @njit(cache=True, error_model="numpy")
-def _sincos(x):
+def sincos(x):
     """(sin x, cos x) to ~1 ulp for finite |x| <= ``_SINCOS_LIMIT`` (NaN gives NaN; the
     kernel hands larger angles, inf included, to libm), without branches or calls.
 
@@ -136,8 +137,8 @@ def _sincos(x):
 
 
 @njit(cache=True, error_model="numpy")
-def _atan2_nonneg(y, x):
-    """atan2(y, x) for y >= 0, x >= 0 (not both 0) to ~1 ulp, branch-free (see :func:`_sincos`)."""
+def atan2_nonneg(y, x):
+    """atan2(y, x) for y >= 0, x >= 0 (not both 0) to ~1 ulp, branch-free (see :func:`sincos`)."""
     u = min(x, y) / max(x, y)
     high = u > 0.41421356237309504880  # tan(pi/8): reduce by atan(u) = pi/4 + atan((u-1)/(u+1))
     t = (u - 1.0) / (u + 1.0) if high else u
@@ -245,17 +246,17 @@ def _prepare(W, g, hh, max_rate):
             W[g, _W_ACTION + k, j] = a
             r = a * max_rate
             W[g, _W_RATE + k, j] = r
-            s, c = _sincos(W[g, _W_SIGMA + k, j])
+            s, c = sincos(W[g, _W_SIGMA + k, j])
             W[g, _W_SIN + k, j] = s
             W[g, _W_COS + k, j] = c
-            s, c = _sincos(hh * r)
+            s, c = sincos(hh * r)
             W[g, _W_SIN_PHI + k, j] = s
             W[g, _W_COS_PHI + k, j] = c
 
 
 @njit(cache=True, error_model="numpy")
 def _prepare_fixup(W, g, hh):
-    """Redo with libm the sin/cos of angles too large for :func:`_sincos`'s reduction
+    """Redo with libm the sin/cos of angles too large for :func:`sincos`'s reduction
     (a scalar loop, run only for groups that hold such an angle)."""
     for j in range(LANES):
         for k in range(4):
@@ -368,7 +369,7 @@ def _derived(W, g, p):
         sign = -1.0 if e0 < 0.0 else 1.0
         e0, e1, e2, e3 = sign * e0, sign * e1, sign * e2, sign * e3
         # 2 atan2(|v|, s) stays accurate near zero error, where acos loses digits
-        angle = 2.0 * _atan2_nonneg(math.sqrt(e1 * e1 + e2 * e2 + e3 * e3), e0)
+        angle = 2.0 * atan2_nonneg(math.sqrt(e1 * e1 + e2 * e2 + e3 * e3), e0)
         lx, ly, lz = _body_momentum(w1, w2, w3, hx, hy, hz, J)
         # R^T l with R = dcm(q), Eq. (2)
         hix = (
@@ -408,9 +409,10 @@ def _derived(W, g, p):
 
 
 @njit(cache=True, error_model="numpy")
-def _block(lo, hi, x, actions, q_target, time, torque, substeps, phys, p, x_out, y, obs):
+def step_block(lo, hi, x, actions, q_target, time, torque, substeps, phys, p, x_out, y, obs):
     """Envs ``lo:hi`` of :func:`step`: copy in, compute in SIMD groups, copy out.
-    Returns the number of non-finite action entries seen (counting padded lanes)."""
+    Returns the number of non-finite action entries seen (counting padded lanes).
+    Compiled callers that add to the step (:mod:`cmg_gym.kernel_v1`) call it per block."""
     ngroups = (hi - lo + LANES - 1) // LANES
     W = np.empty((ngroups, _W_ROWS, LANES))
     dt = p[P_DT]
@@ -420,7 +422,7 @@ def _block(lo, hi, x, actions, q_target, time, torque, substeps, phys, p, x_out,
     nonfinite = 0
     for g in range(ngroups):
         # Copy in (scalar); a short last group repeats its last env.
-        large = big_rate  # an angle too large for _sincos's reduction
+        large = big_rate  # an angle too large for sincos's reduction
         for j in range(LANES):
             i = min(lo + g * LANES + j, hi - 1)
             for k in range(STATE_SIZE):
@@ -472,18 +474,19 @@ def _step_impl(x, actions, q_target, time, torque, substeps, phys, p, x_out, y, 
     # Outputs are arguments: arrays allocated by numpy cost less to hand back than
     # arrays allocated here (~0.4 us each to box), which matters at batch size 1.
     n = x.shape[0]
-    nblocks = (n + _BLOCK - 1) // _BLOCK
+    nblocks = (n + BLOCK - 1) // BLOCK
     nonfinite = 0
     for b in prange(nblocks):
-        lo = b * _BLOCK
-        hi = min(n, lo + _BLOCK)
-        nonfinite += _block(
+        lo = b * BLOCK
+        hi = min(n, lo + BLOCK)
+        nonfinite += step_block(
             lo, hi, x, actions, q_target, time, torque, substeps, phys, p, x_out, y, obs
         )
     return nonfinite
 
 
-def _compiled(fn, parallel: bool):
+def compiled_variant(fn, parallel: bool):
+    """``fn`` compiled serial or threaded (its ``prange`` loops), cached on disk."""
     # A distinct function object per variant: numba's on-disk cache is keyed by the
     # function's qualified name, so two variants of one function would share a cache file.
     variant = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__, fn.__defaults__)
@@ -491,12 +494,14 @@ def _compiled(fn, parallel: bool):
     return njit(cache=True, parallel=parallel, error_model="numpy")(variant)
 
 
-_step_serial = _compiled(_step_impl, parallel=False)
-_step_parallel = _compiled(_step_impl, parallel=True)
+_step_serial = compiled_variant(_step_impl, parallel=False)
+_step_parallel = compiled_variant(_step_impl, parallel=True)
 
 
-class _VariantChooser:
-    """Picks the serial or the threaded kernel for a batch by their measured speed.
+class VariantChooser:
+    """Picks the serial or the threaded variant of a compiled function (``serial``,
+    ``parallel``; the kernel's, and :mod:`cmg_gym.kernel_v1`'s) for a batch by their
+    measured speed.
 
     Threads win on idle cores (~1.9x at 1024 envs on 2 cores) but stall when other work
     holds a core: OpenMP waits for a descheduled thread, and we measured the threaded
@@ -517,7 +522,8 @@ class _VariantChooser:
     PROBE_LENGTH = 4
     PROBE_BUDGET = 0.03
 
-    def __init__(self) -> None:
+    def __init__(self, serial: Any = None, parallel: Any = None) -> None:
+        self.serial, self.parallel = serial, parallel  # the two compiled variants
         # (threaded, n.bit_length(), substeps) -> recent seconds per env, and their median
         self.samples: dict[tuple[bool, int, int], list[float]] = {}
         self.medians: dict[tuple[bool, int, int], float] = {}
@@ -554,13 +560,15 @@ class _VariantChooser:
                 self.medians[k] = sorted(s)[len(s) // 2]
         self.last[key] = threaded
 
-    def run(self, n: int, args: tuple) -> int:
+    def run(self, n: int, args: tuple, size: int = 0) -> Any:
+        """One variant's result on ``args`` for a batch of ``n`` envs; ``size``: another
+        key of the work per env (the kernel's substeps)."""
         if n < PARALLEL_MIN_BATCH or numba.get_num_threads() == 1:
-            return _step_serial(*args)
-        key = (n.bit_length(), args[5])
+            return self.serial(*args)
+        key = (n.bit_length(), size)
         threaded, probe = self.choose(key)
         t0 = _time.perf_counter()
-        nonfinite = (_step_parallel if threaded else _step_serial)(*args)
+        nonfinite = (self.parallel if threaded else self.serial)(*args)
         elapsed = _time.perf_counter() - t0
         self.total_time += elapsed
         self.probe_time += elapsed if probe else 0.0
@@ -568,7 +576,7 @@ class _VariantChooser:
         return nonfinite
 
 
-_chooser = _VariantChooser()
+_chooser = VariantChooser(_step_serial, _step_parallel)
 
 
 class KernelModel:
@@ -719,15 +727,21 @@ def step_checked(
         y,
         obs,
     )
-    if _chooser.run(n, args):
-        bad = np.flatnonzero(~np.all(np.isfinite(actions), axis=1))
-        if n == 1:
-            raise ValueError(f"action: must be finite, got {actions[0].tolist()}")
-        raise ValueError(
-            f"action: must be finite; {len(bad)} of {n} rows hold NaN/inf, e.g. row "
-            f"{bad[0]}: {actions[bad[0]].tolist()}"
-        )
+    if _step_serial(*args) if n < PARALLEL_MIN_BATCH else _chooser.run(n, args, model.substeps):
+        raise nonfinite_action_error(actions)
     return out, y, obs
+
+
+def nonfinite_action_error(actions: np.ndarray) -> ValueError:
+    """The error for actions ``(N, 4)`` that hold NaN or inf, naming a row."""
+    n = actions.shape[0]
+    bad = np.flatnonzero(~np.all(np.isfinite(actions), axis=1))
+    if n == 1:
+        return ValueError(f"action: must be finite, got {actions[0].tolist()}")
+    return ValueError(
+        f"action: must be finite; {len(bad)} of {n} rows hold NaN/inf, e.g. row "
+        f"{bad[0]}: {actions[bad[0]].tolist()}"
+    )
 
 
 def measure(
