@@ -211,7 +211,9 @@ def run(args: argparse.Namespace) -> int:
     policy, label = load_policy(
         args.policy,
         config,
-        env_id=env_id,
+        # The env id asked for or the agent's own: never a default for an agent that
+        # records none (the loader then asks for --env-id).
+        env_id=args.env_id or (trained[0] if trained is not None else None),
         trust=args.trust,
         allow_env_mismatch=args.allow_env_mismatch,
     )
@@ -276,7 +278,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--trust",
         action="store_true",
-        help="also load SB3 zips and pickles, which can run code: only files you made yourself",
+        help="also load SB3's own files (a model zip, an RL Zoo run directory; zips and "
+        "pickles can run code): only files you made yourself",
     )
     p.add_argument(
         "--allow-env-mismatch",

@@ -28,6 +28,7 @@ from training.agents import (
     shipped_agents,
     trained_env,
 )
+from training.inference import rounding_bound
 from training.residual import ResidualPolicy, combine
 from training.vec_env import SB3VecEnv
 
@@ -91,13 +92,15 @@ def test_safe_agent_acts_as_the_sb3_model(tmp_path, algo):
     expected = np.clip(expected, -1, 1)
     safe = load_policy(tmp_path / algo, CONFIG)
     got, _ = safe.predict(obs)
-    np.testing.assert_allclose(got, expected, rtol=0, atol=np.finfo(np.float32).eps)
+    # Another forward pass (training.inference): equal to float32 rounding (test_inference.py)
+    assert np.all(np.abs(got - expected) <= rounding_bound(safe.actor, obs))
     assert not safe.metadata.trusted and safe.metadata.num_timesteps == model.num_timesteps
-    one, _ = safe.predict(obs[0])  # one observation: batch-of-one rounding (BLAS) may differ
+    one, _ = safe.predict(obs[0])
     assert one.shape == (4,)
-    np.testing.assert_allclose(one, got[0], rtol=1e-5, atol=1e-7)
+    np.testing.assert_array_equal(one, got[0])
     with pytest.warns(UnsafeAgentWarning):
         trusted = load_policy(tmp_path / algo / "model.zip", CONFIG, trust=True)
+    assert trusted.metadata.trusted
     np.testing.assert_array_equal(trusted.predict(obs)[0], got)
 
 
@@ -425,8 +428,12 @@ def test_convert_writes_the_safe_format_of_trusted_sb3_files(agent, tmp_path, ca
     d = _copy(agent, tmp_path / "old", safe=False)
     with pytest.raises(ValueError, match="can run arbitrary code"):
         load_policy(d, CONFIG)
-    report = convert(d, remove_sb3=True)
+    with pytest.raises(ValueError, match="can run arbitrary code.*--trust"):
+        convert(d)
+    assert not (d / "agent.json").exists()
+    report = convert(d, trust=True, remove_sb3=True)
     assert report["actions_equal"] and report["removed"] == ["model.zip", "vecnormalize.pkl"]
+    assert report["env_id"] == ENV_ID and report["env_kwargs"] == ENV_KWARGS
     assert "trusted" in capsys.readouterr().out
     obs = _observations()
     np.testing.assert_array_equal(

@@ -19,41 +19,48 @@ code it names. An agent directory in this format holds instead:
                             absent when the run did not normalize observations
 ==========================  ================================================================
 
-:func:`read_agent` rebuilds the SB3 policy from ``agent.json`` (no class or function is
-named by the file except through the allowlists below), loads the weights with
-safetensors and returns the normalization as numbers; :class:`ObsNormalization` applies
-it as ``VecNormalize.normalize_obs`` does. ``cmg-gym train`` writes this format for the
-final agent and ``best/``; :func:`export_agent` writes it from any SB3 policy.
+Reading needs neither torch nor SB3: :func:`read_agent_files` parses ``agent.json``
+(no class or function is named by the file except through the allowlists below), loads
+the weights as numpy arrays with ``safetensors.numpy`` and returns the normalization as
+numbers; :class:`ObsNormalization` applies it as ``VecNormalize.normalize_obs`` does, and
+:mod:`training.inference` runs the actor on them. :func:`read_agent` rebuilds the SB3
+policy itself (torch, for training and for checks against SB3). ``cmg-gym train`` writes
+this format for the final agent and ``best/``; :func:`export_agent` writes it from any SB3
+policy, :func:`write_agent_files` from plain arrays (an SBX agent, :mod:`training.sbx`).
+
+torch and SB3 are imported only where their classes are needed: building or writing an
+SB3 policy, and the class tables :data:`ALGOS`, :data:`POLICY_CLASSES` and
+:data:`ACTIVATIONS`, which this module resolves on first use.
 
 A directory of agents may hold a ``MANIFEST.json`` beside them (``training/pretrained/``
-does): the SHA-256 of every file of every agent, checked by :func:`read_agent` before
-anything is parsed (:func:`write_manifest`, :func:`verify_manifest`).
+does): the SHA-256 of every file of every agent, checked by :func:`read_agent_files`
+before anything is parsed (:func:`write_manifest`, :func:`verify_manifest`).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import hashlib
 import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 from gymnasium import spaces
-from safetensors.torch import load as load_safetensors
-from safetensors.torch import save as save_safetensors
-from stable_baselines3 import PPO, SAC, TD3
-from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
-from stable_baselines3.common.torch_layers import FlattenExtractor
-from stable_baselines3.common.vec_env import VecNormalize
-from stable_baselines3.sac.policies import SACPolicy
-from stable_baselines3.td3.policies import TD3Policy
+from safetensors.numpy import load as load_safetensors
+from safetensors.numpy import save as save_safetensors
 
 from cmg_gym.io import atomic_write, jsonable, write_json
+
+if TYPE_CHECKING:
+    import torch
+    from stable_baselines3.common.base_class import BaseAlgorithm
+    from stable_baselines3.common.policies import BasePolicy
+    from stable_baselines3.common.vec_env import VecNormalize
 
 FORMAT = "cmg-gym-agent"
 FORMAT_VERSION = 1
@@ -63,29 +70,57 @@ NORMALIZATION_FILE = "normalization.json"
 MANIFEST_FILE = "MANIFEST.json"
 MANIFEST_FORMAT = "cmg-gym-manifest"
 
-ALGOS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3}
-POLICY_CLASSES: dict[str, type[BasePolicy]] = {
-    "ppo": ActorCriticPolicy,
-    "sac": SACPolicy,
-    "td3": TD3Policy,
+POLICY_CLASS_NAMES: dict[str, str] = {
+    "ppo": "ActorCriticPolicy",
+    "sac": "SACPolicy",
+    "td3": "TD3Policy",
 }
-"""The one SB3 policy class each algorithm's ``MlpPolicy`` is; the only classes built."""
-
-ACTIVATIONS: dict[str, type[torch.nn.Module]] = {
-    name: getattr(torch.nn, name)
-    for name in ("ReLU", "Tanh", "ELU", "LeakyReLU", "GELU", "SiLU", "Sigmoid", "Identity")
-}
+"""The one SB3 policy class each algorithm's ``MlpPolicy`` is, by name; the only classes
+an agent may be."""
+ACTIVATION_NAMES = ("ReLU", "Tanh", "ELU", "LeakyReLU", "GELU", "SiLU", "Sigmoid", "Identity")
 """The activation functions an agent may use, by their ``torch.nn`` names."""
-_CLASS_ARGUMENTS: dict[str, dict[str, type]] = {
-    "activation_fn": ACTIVATIONS,
-    "optimizer_class": {
-        name: getattr(torch.optim, name) for name in ("Adam", "AdamW", "RMSprop", "SGD")
-    },
-    "features_extractor_class": {"FlattenExtractor": FlattenExtractor},
+CLASS_ARGUMENT_NAMES: dict[str, tuple[str, ...]] = {
+    "activation_fn": ACTIVATION_NAMES,
+    "optimizer_class": ("Adam", "AdamW", "RMSprop", "SGD"),
+    "features_extractor_class": ("FlattenExtractor",),
 }
-"""Constructor arguments that are classes, by the names agent.json may give them."""
+"""Constructor arguments that are classes, and the names agent.json may give them."""
 
 _NOT_STORED = ("observation_space", "action_space", "lr_schedule")
+
+
+@functools.cache
+def _sb3_classes() -> dict[str, Any]:
+    """The class tables, from torch and SB3 (imported here, on first use)."""
+    import torch
+    from stable_baselines3 import PPO, SAC, TD3
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+    from stable_baselines3.sac.policies import SACPolicy
+    from stable_baselines3.td3.policies import TD3Policy
+
+    activations = {name: getattr(torch.nn, name) for name in ACTIVATION_NAMES}
+    return {
+        "ALGOS": {"ppo": PPO, "sac": SAC, "td3": TD3},
+        "POLICY_CLASSES": {"ppo": ActorCriticPolicy, "sac": SACPolicy, "td3": TD3Policy},
+        "ACTIVATIONS": activations,
+        "class_arguments": {
+            "activation_fn": activations,
+            "optimizer_class": {
+                n: getattr(torch.optim, n) for n in CLASS_ARGUMENT_NAMES["optimizer_class"]
+            },
+            "features_extractor_class": {"FlattenExtractor": FlattenExtractor},
+        },
+    }
+
+
+def __getattr__(name: str) -> Any:
+    """``ALGOS`` (``{"ppo": PPO, ...}``), ``POLICY_CLASSES`` (the SB3 policy class per algo)
+    and ``ACTIVATIONS`` (``{"ReLU": torch.nn.ReLU, ...}``): resolved on first use, so
+    that importing this module needs neither torch nor SB3."""
+    if name in ("ALGOS", "POLICY_CLASSES", "ACTIVATIONS"):
+        return _sb3_classes()[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
@@ -166,9 +201,10 @@ class AgentMetadata:
     """What an agent is, apart from its weights: the contents of ``agent.json``."""
 
     algo: str
-    env_id: str
+    env_id: str | None
+    """The env id it was trained in (``None`` if unknown: an SB3 zip nothing records)."""
     env_kwargs: dict[str, Any] | None
-    """The env kwargs it was trained with (``None`` if unknown: a bare SB3 zip)."""
+    """The env kwargs it was trained with (``None`` if unknown: an SB3 zip nothing records)."""
     observation_space: spaces.Box
     action_space: spaces.Box
     num_timesteps: int
@@ -178,6 +214,8 @@ class AgentMetadata:
     """The file or directory it was read from."""
     trusted: bool = False
     """Read from SB3's pickle-based files (with ``trust=True``), not from this format."""
+    policy_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """The policy's constructor arguments as ``agent.json`` holds them (classes by name)."""
 
 
 # -- writing -----------------------------------------------------------------------------
@@ -199,20 +237,24 @@ def _box_to_json(space: spaces.Space, name: str) -> dict[str, Any]:
     }
 
 
-def _policy_kwargs_to_json(policy: BasePolicy) -> dict[str, Any]:
+def policy_kwargs_json(policy: BasePolicy) -> dict[str, Any]:
+    """An SB3 policy's constructor arguments as ``agent.json`` stores them (classes by
+    name); ``ValueError`` for a class outside the allowlists or an argument that is not
+    plain data."""
     params = dict(policy._get_constructor_parameters())
     for key in _NOT_STORED:
         params.pop(key, None)
     if hasattr(policy, "share_features_extractor"):
         # Not among SB3's constructor parameters for SAC and TD3, but it shapes the modules.
         params["share_features_extractor"] = bool(policy.share_features_extractor)
+    class_arguments = _sb3_classes()["class_arguments"]
     out: dict[str, Any] = {}
     for key, value in params.items():
-        if key in _CLASS_ARGUMENTS:
-            names = [n for n, c in _CLASS_ARGUMENTS[key].items() if c is value]
+        if key in class_arguments:
+            names = [n for n, c in class_arguments[key].items() if c is value]
             if not names:
                 raise ValueError(
-                    f"export: {key}={value!r} is not one of {sorted(_CLASS_ARGUMENTS[key])}"
+                    f"export: {key}={value!r} is not one of {sorted(class_arguments[key])}"
                 )
             out[key] = names[0]
             continue
@@ -231,6 +273,62 @@ def _is_plain(value: Any) -> bool:
     return isinstance(value, (str, int, float, bool, type(None)))
 
 
+def agent_json(
+    algo: str,
+    *,
+    env_id: str,
+    env_kwargs: dict[str, Any],
+    policy_kwargs: dict[str, Any],
+    observation_space: spaces.Space,
+    action_space: spaces.Space,
+    num_timesteps: int,
+    residual: str | None = None,
+    residual_scale: float | None = None,
+) -> dict[str, Any]:
+    """The contents of ``agent.json``; ``ValueError`` for an unknown algo, arguments that
+    are not plain data or name a class outside the allowlists, or spaces that are not Box."""
+    if algo not in POLICY_CLASS_NAMES:
+        raise ValueError(f"export: algo must be one of {sorted(POLICY_CLASS_NAMES)}, got {algo!r}")
+    if not _is_plain(jsonable(env_kwargs)):
+        raise ValueError(f"export: env_kwargs must be plain JSON data, got {env_kwargs!r}")
+    return {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "algo": algo,
+        "env_id": env_id,
+        "env_kwargs": env_kwargs,
+        "policy_class": POLICY_CLASS_NAMES[algo],
+        "policy_kwargs": _policy_kwargs_from_json(policy_kwargs, "export"),
+        "observation_space": _box_to_json(observation_space, "observation_space"),
+        "action_space": _box_to_json(action_space, "action_space"),
+        "num_timesteps": int(num_timesteps),
+        "residual": residual,
+        "residual_scale": residual_scale,
+    }
+
+
+def write_agent_files(
+    out_dir: str | Path,
+    meta: dict[str, Any],
+    state: dict[str, np.ndarray],
+    normalization: ObsNormalization | None,
+) -> Path:
+    """Write an agent directory: ``meta`` (from :func:`agent_json`) as ``agent.json``,
+    ``state`` (the SB3 policy's ``state_dict`` as float32 arrays) as safetensors and the
+    normalization. Each file is replaced atomically, ``agent.json`` last, so a directory
+    with an ``agent.json`` is complete. Returns ``out_dir``."""
+    out = Path(out_dir)
+    arrays = {k: np.ascontiguousarray(v) for k, v in state.items()}
+    blob = save_safetensors(arrays, metadata={"format": FORMAT, "algo": str(meta["algo"])})
+    atomic_write(out / WEIGHTS_FILE, lambda tmp: tmp.write_bytes(blob))
+    if normalization is not None:
+        write_json(out / NORMALIZATION_FILE, normalization.to_json())
+    else:
+        (out / NORMALIZATION_FILE).unlink(missing_ok=True)
+    write_json(out / AGENT_FILE, meta)
+    return out
+
+
 def export_agent(
     policy: BasePolicy,
     algo: str,
@@ -243,44 +341,28 @@ def export_agent(
     residual: str | None = None,
     residual_scale: float | None = None,
 ) -> Path:
-    """Write ``policy`` (an SB3 policy of ``algo``) to ``out_dir`` in this format.
-
-    Each file is replaced atomically, ``agent.json`` last, so a directory with an
-    ``agent.json`` is complete. Returns ``out_dir``.
-    """
-    if algo not in POLICY_CLASSES:
-        raise ValueError(f"export: algo must be one of {sorted(POLICY_CLASSES)}, got {algo!r}")
-    if type(policy) is not POLICY_CLASSES[algo]:
+    """Write ``policy`` (an SB3 policy of ``algo``) to ``out_dir`` in this format (see
+    :func:`write_agent_files`). Returns ``out_dir``."""
+    if algo not in POLICY_CLASS_NAMES:
+        raise ValueError(f"export: algo must be one of {sorted(POLICY_CLASS_NAMES)}, got {algo!r}")
+    cls = _sb3_classes()["POLICY_CLASSES"][algo]
+    if type(policy) is not cls:
         raise ValueError(
-            f"export: a {algo} agent must have a {POLICY_CLASSES[algo].__name__}, "
-            f"got {type(policy).__name__}"
+            f"export: a {algo} agent must have a {cls.__name__}, got {type(policy).__name__}"
         )
-    if not _is_plain(jsonable(env_kwargs)):
-        raise ValueError(f"export: env_kwargs must be plain JSON data, got {env_kwargs!r}")
-    meta = {
-        "format": FORMAT,
-        "format_version": FORMAT_VERSION,
-        "algo": algo,
-        "env_id": env_id,
-        "env_kwargs": env_kwargs,
-        "policy_class": POLICY_CLASSES[algo].__name__,
-        "policy_kwargs": _policy_kwargs_to_json(policy),
-        "observation_space": _box_to_json(policy.observation_space, "observation_space"),
-        "action_space": _box_to_json(policy.action_space, "action_space"),
-        "num_timesteps": int(num_timesteps),
-        "residual": residual,
-        "residual_scale": residual_scale,
-    }
-    out = Path(out_dir)
-    state = {k: v.detach().cpu().clone().contiguous() for k, v in policy.state_dict().items()}
-    blob = save_safetensors(state, metadata={"format": FORMAT, "algo": algo})
-    atomic_write(out / WEIGHTS_FILE, lambda tmp: tmp.write_bytes(blob))
-    if normalization is not None:
-        write_json(out / NORMALIZATION_FILE, normalization.to_json())
-    else:
-        (out / NORMALIZATION_FILE).unlink(missing_ok=True)
-    write_json(out / AGENT_FILE, meta)
-    return out
+    meta = agent_json(
+        algo,
+        env_id=env_id,
+        env_kwargs=env_kwargs,
+        policy_kwargs=policy_kwargs_json(policy),
+        observation_space=policy.observation_space,
+        action_space=policy.action_space,
+        num_timesteps=num_timesteps,
+        residual=residual,
+        residual_scale=residual_scale,
+    )
+    state = {k: v.detach().cpu().numpy() for k, v in policy.state_dict().items()}
+    return write_agent_files(out_dir, meta, state, normalization)
 
 
 # -- the manifest --------------------------------------------------------------------------
@@ -385,22 +467,18 @@ def _box_from_json(data: Any, path: Path, name: str) -> spaces.Box:
     return spaces.Box(bounds[0], bounds[1], shape=tuple(shape), dtype=np.dtype(dtype))
 
 
-def _policy_kwargs_from_json(data: Any, path: Path) -> dict[str, Any]:
+def _policy_kwargs_from_json(data: Any, where: str) -> dict[str, Any]:
+    """``policy_kwargs`` checked: plain data, classes named from the allowlists; errors
+    start with ``where`` (the file)."""
     if not isinstance(data, dict) or not _is_plain(data):
-        raise ValueError(f"policy: {path}: policy_kwargs must be a JSON object of plain data")
-    kwargs = dict(data)
-    for key, allowed in _CLASS_ARGUMENTS.items():
-        if key in kwargs:
-            name = kwargs[key]
-            if name not in allowed:
-                raise ValueError(
-                    f"policy: {path}: {key} must be one of {sorted(allowed)}, got {name!r}"
-                )
-            kwargs[key] = allowed[name]
+        raise ValueError(f"{where}: policy_kwargs must be a JSON object of plain data")
+    for key, allowed in CLASS_ARGUMENT_NAMES.items():
+        if key in data and data[key] not in allowed:
+            raise ValueError(f"{where}: {key} must be one of {sorted(allowed)}, got {data[key]!r}")
     for key in _NOT_STORED:
-        if key in kwargs:
-            raise ValueError(f"policy: {path}: policy_kwargs must not set {key!r}")
-    return kwargs
+        if key in data:
+            raise ValueError(f"{where}: policy_kwargs must not set {key!r}")
+    return dict(data)
 
 
 def _constant_schedule(_: float) -> float:
@@ -413,11 +491,19 @@ def build_policy(
     policy_kwargs: dict[str, Any],
     observation_space: spaces.Box,
     action_space: spaces.Box,
-    state_dict: dict[str, torch.Tensor],
+    state: dict[str, np.ndarray],
     path: Path,
 ) -> BasePolicy:
-    """The SB3 policy of ``algo`` with these arguments and weights, on the CPU, in eval mode."""
-    cls = POLICY_CLASSES[algo]
+    """The SB3 policy of ``algo`` with these arguments (as ``agent.json`` holds them) and
+    weights, on the CPU, in eval mode. Needs torch and SB3."""
+    import torch
+
+    classes = _sb3_classes()
+    cls = classes["POLICY_CLASSES"][algo]
+    kwargs = {
+        k: classes["class_arguments"][k][v] if k in CLASS_ARGUMENT_NAMES else v
+        for k, v in policy_kwargs.items()
+    }
     # Building initializes weights from torch's global generator: keep the caller's stream.
     with torch.random.fork_rng(devices=[]):
         try:
@@ -425,14 +511,15 @@ def build_policy(
                 observation_space=observation_space,
                 action_space=action_space,
                 lr_schedule=_constant_schedule,
-                **policy_kwargs,
+                **kwargs,
             )
         except (TypeError, ValueError, KeyError, AssertionError) as exc:
             raise ValueError(
                 f"policy: {path}: cannot build a {cls.__name__} from policy_kwargs: {exc}"
             ) from None
+    tensors: dict[str, torch.Tensor] = {k: torch.from_numpy(np.array(v)) for k, v in state.items()}
     try:
-        policy.load_state_dict(state_dict, strict=True)
+        policy.load_state_dict(tensors, strict=True)
     except RuntimeError as exc:
         raise ValueError(
             f"policy: {path.parent / WEIGHTS_FILE} does not fit the architecture of {path}: {exc}"
@@ -441,10 +528,11 @@ def build_policy(
     return policy
 
 
-def read_agent(
+def read_agent_files(
     agent_dir: str | Path,
-) -> tuple[AgentMetadata, BasePolicy, ObsNormalization | None]:
-    """Read an agent directory of this format: metadata, SB3 policy, normalization.
+) -> tuple[AgentMetadata, dict[str, np.ndarray], ObsNormalization | None]:
+    """Read an agent directory of this format: metadata, weights (the SB3 ``state_dict``
+    as numpy arrays, by name) and normalization. Needs neither torch nor SB3.
 
     Nothing is unpickled. Checks the manifest beside the directory first, if there is
     one, and hashes the very bytes it then parses. Every problem is a ``ValueError``
@@ -476,11 +564,11 @@ def read_agent(
             f"(this cmg-gym reads {FORMAT_VERSION})"
         )
     algo = meta.get("algo")
-    if algo not in POLICY_CLASSES:
-        raise ValueError(f"policy: {meta_path}: algo must be one of {sorted(POLICY_CLASSES)}")
-    if meta.get("policy_class") != POLICY_CLASSES[algo].__name__:
+    if algo not in POLICY_CLASS_NAMES:
+        raise ValueError(f"policy: {meta_path}: algo must be one of {sorted(POLICY_CLASS_NAMES)}")
+    if meta.get("policy_class") != POLICY_CLASS_NAMES[algo]:
         raise ValueError(
-            f"policy: {meta_path}: policy_class must be {POLICY_CLASSES[algo].__name__} "
+            f"policy: {meta_path}: policy_class must be {POLICY_CLASS_NAMES[algo]} "
             f"for {algo}, got {meta.get('policy_class')!r}"
         )
     env_id = meta.get("env_id")
@@ -499,7 +587,7 @@ def read_agent(
     steps = meta.get("num_timesteps", 0)
     if isinstance(steps, bool) or not isinstance(steps, int):
         raise ValueError(f"policy: {meta_path}: num_timesteps must be an integer")
-    kwargs = _policy_kwargs_from_json(meta.get("policy_kwargs"), meta_path)
+    kwargs = _policy_kwargs_from_json(meta.get("policy_kwargs"), f"policy: {meta_path}")
 
     weights_path = agent_dir / WEIGHTS_FILE
     if not weights_path.is_file():
@@ -511,7 +599,6 @@ def read_agent(
         raise ValueError(
             f"policy: {weights_path} is not a readable safetensors file: {exc}"
         ) from None
-    policy = build_policy(algo, kwargs, obs_space, act_space, state, meta_path)
 
     norm_path = agent_dir / NORMALIZATION_FILE
     normalization = None
@@ -529,8 +616,26 @@ def read_agent(
         residual=residual,
         residual_scale=None if residual is None else float(scale),
         source=str(agent_dir),
+        policy_kwargs=kwargs,
     )
-    return metadata, policy, normalization
+    return metadata, state, normalization
+
+
+def read_agent(
+    agent_dir: str | Path,
+) -> tuple[AgentMetadata, BasePolicy, ObsNormalization | None]:
+    """Read an agent directory of this format as SB3 sees it: metadata, the SB3 policy
+    (rebuilt with torch) and normalization. See :func:`read_agent_files`."""
+    meta, state, normalization = read_agent_files(agent_dir)
+    policy = build_policy(
+        meta.algo,
+        meta.policy_kwargs,
+        meta.observation_space,
+        meta.action_space,
+        state,
+        Path(agent_dir) / AGENT_FILE,
+    )
+    return meta, policy, normalization
 
 
 def read_agent_env(agent_dir: str | Path) -> tuple[str, dict[str, Any]]:

@@ -2,14 +2,21 @@
 
 ``load_policy(path, config)`` is the ``sb3`` entry of the ``cmg_gym.policy_loaders``
 group, so ``cmg-gym evaluate --policy runs/ppo-s0-...`` and ``cmg-gym compare``
-accept an agent wherever a classical policy name goes.
+accept an agent wherever a classical policy name goes. Every agent acts through the
+torch-free compiled forward pass of :mod:`training.inference`; torch and SB3 are
+imported only to read SB3's own files (``trust=True``) and by :func:`load_agent`, which
+returns the SB3 policy itself.
 
 What loads by default is data only: an agent directory in the safe format of
 :mod:`training.agent_format` (a run directory of ``cmg-gym train``, its ``best/``, a
 shipped agent; checked against a ``MANIFEST.json`` beside it when there is one).
-SB3's own files (``model.zip``, a checkpoint zip, ``vecnormalize.pkl``) can run
-arbitrary code when loaded (cloudpickle and pickle), so they load only with
-``trust=True`` (``--trust``), and then with an :class:`UnsafeAgentWarning`.
+SB3's own files (a model or checkpoint zip, ``vecnormalize.pkl``: of a ``cmg-gym
+train`` run, an RL Baselines3 Zoo run or a plain ``model.save()``, see
+:mod:`training.sb3_files`) can run arbitrary code when loaded (cloudpickle and
+pickle), so they load only with ``trust=True`` (``--trust``), and then with an
+:class:`UnsafeAgentWarning`. Their env id and env kwargs come from what the run
+recorded (``run.json``, the Zoo's ``args.yml`` and ``config.yml``); where nothing
+records them, the env to act in must be given, and is never assumed.
 
 An agent acts in the env it was trained in: ``load_policy`` compares the env kwargs
 the agent records with those of the ``config`` it is to act in and refuses any
@@ -25,36 +32,36 @@ import dataclasses
 import io
 import json
 import pickle
-import re
 import warnings
 import zipfile
 from collections.abc import Collection
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
-import torch
-from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.vec_env import VecNormalize
 
 import cmg_gym  # noqa: F401  (registers the env ids)
 from baselines.policy import Policy
-from cmg_gym.io import read_json_object
 from training.agent_format import (
     AGENT_FILE,
-    ALGOS,
+    POLICY_CLASS_NAMES,
     AgentMetadata,
     ObsNormalization,
+    policy_kwargs_json,
     read_agent,
     read_agent_env,
+    read_agent_files,
 )
-from training.residual import ResidualPolicy, make_base_policy
+from training.inference import agent_policy
+from training.residual_policy import ResidualPolicy, make_base_policy
+from training.sb3_files import SB3Files, TrainingRecord, find_sb3_files
 
-DEFAULT_ENV_ID = "CMGSlew-v0"
-"""The env id of SB3 runs that do not record one (all runs before env ids were recorded)."""
-_CHECKPOINT = re.compile(r"model_(\d+)_steps\.zip")
+if TYPE_CHECKING:
+    from stable_baselines3.common.base_class import BaseAlgorithm
+    from stable_baselines3.common.policies import BasePolicy
+    from stable_baselines3.common.vec_env import VecNormalize
+
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
 """Where the shipped agents live (``python -m training.ship`` writes there)."""
 
@@ -152,90 +159,15 @@ def _describe(diffs: dict[str, tuple[Any, Any]]) -> str:
     return ", ".join(f"{k} (trained {a!r}, here {b!r})" for k, (a, b) in diffs.items())
 
 
-# -- the policy --------------------------------------------------------------------------------
-
-
-class SB3Policy:
-    """An SB3 policy network with its observation normalization, as a ``Policy``.
-
-    ``predict`` takes raw observations of the agent's observation shape (one or a
-    batch) and returns actions clipped to its action space, deterministic unless
-    asked otherwise. ``metadata`` says what the agent is and where it came from;
-    ``env_mismatch`` lists the env kwargs that differ from its training env.
-    """
-
-    def __init__(
-        self,
-        policy: BasePolicy,
-        normalization: ObsNormalization | None,
-        metadata: AgentMetadata,
-        env_mismatch: dict[str, tuple[Any, Any]] | None = None,
-    ) -> None:
-        self.policy = policy
-        self.normalization = normalization
-        self.metadata = metadata
-        self.env_mismatch = dict(env_mismatch or {})
-        self._shape = tuple(metadata.observation_space.shape)
-        self._low = np.asarray(metadata.action_space.low, dtype=np.float32)
-        self._high = np.asarray(metadata.action_space.high, dtype=np.float32)
-
-    def predict(
-        self,
-        observation: np.ndarray,
-        state: Any = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = True,
-    ) -> tuple[np.ndarray, Any]:
-        obs = np.asarray(observation, dtype=np.float32)
-        n = len(self._shape)
-        if obs.shape[obs.ndim - n :] != self._shape or obs.ndim not in (n, n + 1):
-            raise ValueError(
-                f"observation: expected shape {self._shape} or (N, *{self._shape}), got {obs.shape}"
-            )
-        if self.normalization is not None:
-            obs = self.normalization.apply(obs).astype(np.float32)
-        action, state = self.policy.predict(
-            obs, state=state, episode_start=episode_start, deterministic=deterministic
-        )
-        return np.clip(action, self._low, self._high).astype(np.float32), state
-
-
 # -- SB3's own files (trusted only) ----------------------------------------------------------
 
 
-def read_run_json(path: Path) -> dict[str, Any]:
-    """``run.json`` as a dict (``{}`` if absent); ``ValueError`` naming it otherwise."""
-    return read_json_object(path, "policy") if path.is_file() else {}
+def _zip_algo(zip_path: Path, record: TrainingRecord | None) -> str:
+    """Check a model zip's members and return its algorithm (the record's, else the one
+    its ``data`` names). Reads the ``data`` JSON as text and the ``.pth`` members with
+    torch's ``weights_only`` loader: nothing is deserialized into objects."""
+    import torch
 
-
-def _sb3_files(path: Path) -> tuple[Path, Path | None, Path]:
-    """(model zip, VecNormalize pickle or None, run.json path) of SB3 files at ``path``."""
-    if path.is_dir():
-        # A run directory, or its best/ (EvalCallback's best model beside its statistics).
-        zip_path = next(
-            (path / n for n in ("model.zip", "best_model.zip") if (path / n).is_file()), None
-        )
-        if zip_path is None:
-            raise FileNotFoundError(
-                f"policy: {path} has no {AGENT_FILE} or model.zip (not an agent or training run?)"
-            )
-        run_dir = path if zip_path.name == "model.zip" else path.parent
-        norm = path / "vecnormalize.pkl"
-    else:
-        zip_path = path
-        m = _CHECKPOINT.fullmatch(path.name)
-        if m is not None:
-            norm = path.parent / f"model_vecnormalize_{m.group(1)}_steps.pkl"
-            run_dir = path.parent.parent
-        else:
-            norm = path.parent / "vecnormalize.pkl"
-            run_dir = path.parent if (path.parent / "run.json").is_file() else path.parent.parent
-    return zip_path, (norm if norm.is_file() else None), run_dir / "run.json"
-
-
-def _zip_algo(zip_path: Path, run: dict[str, Any]) -> str:
-    """Check a model zip's members and return its algorithm (run.json's, else the one its
-    ``data`` names). Reads the ``data`` JSON as text only: nothing is deserialized."""
     if not zipfile.is_zipfile(zip_path):
         raise ValueError(f"policy: {zip_path} is not a zip archive (truncated or not an SB3 model)")
     try:
@@ -251,8 +183,11 @@ def _zip_algo(zip_path: Path, run: dict[str, Any]) -> str:
                 try:  # weights_only: tensors and containers only, nothing is called
                     torch.load(io.BytesIO(zf.read(member)), map_location="cpu", weights_only=True)
                 except Exception as exc:
+                    first = (
+                        str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                    )
                     raise ValueError(
-                        f"policy: {zip_path}: its {member!r} is not a readable torch file: {exc}"
+                        f"policy: {zip_path}: its {member!r} is not a readable torch file: {first}"
                     ) from None
     except (zipfile.BadZipFile, EOFError, OSError, UnicodeDecodeError) as exc:
         raise ValueError(f"policy: {zip_path} is not a readable zip archive: {exc}") from None
@@ -260,27 +195,43 @@ def _zip_algo(zip_path: Path, run: dict[str, Any]) -> str:
         raise ValueError(f"policy: {zip_path}: its 'data' is not valid JSON: {exc}") from None
     if not isinstance(data, dict):
         raise ValueError(f"policy: {zip_path}: its 'data' must be a JSON object")
-    if run.get("algo") in ALGOS:
-        return run["algo"]
     policy_class = data.get("policy_class")
     module = str(policy_class.get("__module__", "")) if isinstance(policy_class, dict) else ""
-    for name in ("sac", "td3"):
-        if f".{name}." in module:
-            return name
-    return "ppo"
+    # PPO's policy class is SB3's common ActorCriticPolicy; SAC's and TD3's name their algo.
+    found = next((name for name in ("sac", "td3") if f".{name}." in module), "ppo")
+    if record is None or record.algo is None:
+        return found
+    if record.algo not in POLICY_CLASS_NAMES:
+        raise ValueError(
+            f"policy: {record.source} records algo {record.algo!r}; agents can be "
+            f"{', '.join(POLICY_CLASS_NAMES)}"
+        )
+    if record.algo != found:
+        raise ValueError(
+            f"policy: {record.source} records algo {record.algo!r}, but {zip_path} holds a "
+            f"{found} policy ({module})"
+        )
+    return record.algo
 
 
-def _untrusted(path: Path, zip_path: Path, norm: Path | None) -> ValueError:
-    files = f"{zip_path}" + (f" and {norm}" if norm is not None else "")
-    safe = zip_path.parent / AGENT_FILE
-    hint = (
-        f"load {zip_path.parent} instead (its {AGENT_FILE} is the same agent as data)"
-        if safe.is_file()
-        else "convert a run you trust to the safe format with "
-        f"`python -m training.ship convert {zip_path.parent}`"
-    )
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _untrusted(path: Path, files: SB3Files) -> ValueError:
+    listed = f"{files.model}" + (f" and {files.vecnormalize}" if files.vecnormalize else "")
+    safe = files.model.parent / AGENT_FILE
+    if safe.is_file():
+        hint = f"load {files.model.parent} instead (its {AGENT_FILE} is the same agent as data)"
+    else:
+        env = "" if files.record is not None else " --env-id ID --env-kwarg KEY=VALUE"
+        hint = (
+            "convert files you trust to the safe format with "
+            f"`cmg-gym export {path} --trust --out DIR{env}`"
+        )
     return ValueError(
-        f"policy: {path} is SB3's own format ({files}), which can run arbitrary code when "
+        f"policy: {path} is SB3's own format ({listed}), which can run arbitrary code when "
         f"loaded (cloudpickle/pickle); refusing to load it. Either {hint}, or pass "
         "trust=True (--trust) for files you made yourself."
     )
@@ -288,44 +239,47 @@ def _untrusted(path: Path, zip_path: Path, norm: Path | None) -> ValueError:
 
 def load_model(
     path: str | Path, trust: bool = False
-) -> tuple[BaseAlgorithm, VecNormalize | None, dict[str, Any]]:
-    """SB3's own files of a run dir or zip: the model, its VecNormalize and its run.json.
+) -> tuple[BaseAlgorithm, VecNormalize | None, TrainingRecord | None]:
+    """SB3's own files at ``path`` (see :func:`training.sb3_files.find_sb3_files`): the
+    model, its VecNormalize and what the run records of its env (``None`` if nothing).
 
     These can run code when loaded, so ``trust=True`` is required (it warns with
     :class:`UnsafeAgentWarning`); without it, a ``ValueError``. Every unreadable file
     is a ``ValueError`` naming it.
     """
     path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"policy: no such file or directory {path}")
-    zip_path, norm_path, run_json = _sb3_files(path)
+    files = find_sb3_files(path)
     if not trust:
-        raise _untrusted(path, zip_path, norm_path)
-    run = read_run_json(run_json)
-    algo = _zip_algo(zip_path, run)
+        raise _untrusted(path, files)
+    algo = _zip_algo(files.model, files.record)
     warnings.warn(
         UnsafeAgentWarning(
-            f"policy: loading SB3 files {zip_path}"
-            + (f" and {norm_path}" if norm_path is not None else "")
+            f"policy: loading SB3 files {files.model}"
+            + (f" and {files.vecnormalize}" if files.vecnormalize is not None else "")
             + " with trust=True: they can run arbitrary code; load only files you made yourself"
         ),
         stacklevel=3,
     )
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from training.agent_format import ALGOS
+
     try:
-        model = ALGOS[algo].load(str(zip_path), device="cpu")
+        model = ALGOS[algo].load(str(files.model), device="cpu")
     except Exception as exc:  # SB3 raises anything from AssertionError to UnboundLocalError
         raise ValueError(
-            f"policy: {zip_path} cannot be loaded as an SB3 {algo.upper()} model "
-            f"(wrong algo or corrupt file): {type(exc).__name__}: {exc}"
+            f"policy: {files.model} cannot be loaded as an SB3 {algo.upper()} model "
+            f"(wrong algo or corrupt file): {type(exc).__name__}: {_first_line(exc)}"
         ) from None
     normalization = None
-    if norm_path is not None:
+    if files.vecnormalize is not None:
+        norm_path = files.vecnormalize
         try:
             with norm_path.open("rb") as fh:
                 normalization = pickle.load(fh)
         except Exception as exc:
             raise ValueError(
-                f"policy: {norm_path} is not a readable VecNormalize file: {exc}"
+                f"policy: {norm_path} is not a readable VecNormalize file: {_first_line(exc)}"
             ) from None
         if not isinstance(normalization, VecNormalize):
             raise ValueError(
@@ -337,73 +291,101 @@ def load_model(
                 f"policy: {norm_path} has statistics of shape {shape}, the model's "
                 f"observations have shape {model.observation_space.shape}"
             )
-    return model, normalization, run
+    return model, normalization, files.record
 
 
 def _sb3_agent(
     path: Path, trust: bool
 ) -> tuple[AgentMetadata, BasePolicy, ObsNormalization | None]:
-    model, vn, run = load_model(path, trust=trust)
-    env_kwargs = run.get("env_kwargs")
-    residual = run.get("residual")
+    model, vn, record = load_model(path, trust=trust)
+    from training.agent_format import ALGOS
+
+    policy = model.policy
     meta = AgentMetadata(
         algo=next(k for k, c in ALGOS.items() if isinstance(model, c)),
-        env_id=str(run.get("env_id", DEFAULT_ENV_ID)),
-        env_kwargs=dict(env_kwargs) if isinstance(env_kwargs, dict) else None,
+        env_id=record.env_id if record is not None else None,
+        env_kwargs=dict(record.env_kwargs) if record is not None else None,
         observation_space=model.observation_space,
         action_space=model.action_space,
         num_timesteps=int(model.num_timesteps),
-        residual=residual if isinstance(residual, str) else None,
-        residual_scale=float(run["residual_scale"]) if isinstance(residual, str) else None,
+        residual=record.residual if record is not None else None,
+        residual_scale=record.residual_scale if record is not None else None,
         source=str(path),
         trusted=True,
+        policy_kwargs=policy_kwargs_json(policy),
     )
-    return meta, model.policy, ObsNormalization.from_vec_normalize(vn)
+    return meta, policy, ObsNormalization.from_vec_normalize(vn)
 
 
 # -- loading -------------------------------------------------------------------------------------
 
 
-def load_agent(
-    path: str | Path, trust: bool = False
-) -> tuple[AgentMetadata, BasePolicy, ObsNormalization | None]:
-    """An agent's metadata, SB3 policy network and observation normalization.
-
-    ``path``: an agent directory (``agent.json``), that file itself, or, with
-    ``trust=True`` only, SB3's own files (a run directory without ``agent.json``, a
-    model or checkpoint zip). ``FileNotFoundError`` for a missing path, ``ValueError``
-    naming the file for anything unreadable or untrusted.
-    """
-    p = Path(path)
-    if not p.exists():
-        raise FileNotFoundError(f"policy: no such file or directory {p}")
+def _safe_dir(p: Path) -> Path | None:
+    """The agent directory ``p`` names (it or its ``agent.json``), or ``None``."""
     if p.is_dir() and (p / AGENT_FILE).is_file():
-        return read_agent(p)
+        return p
     if p.is_file() and p.name == AGENT_FILE:
-        return read_agent(p.parent)
+        return p.parent
     if p.is_file() and p.suffix != ".zip":
         raise ValueError(
             f"policy: {p} is neither an agent directory, its {AGENT_FILE}, nor a model zip"
         )
+    return None
+
+
+def load_agent(
+    path: str | Path, trust: bool = False
+) -> tuple[AgentMetadata, BasePolicy, ObsNormalization | None]:
+    """An agent's metadata, SB3 policy network (torch) and observation normalization.
+
+    ``path``: an agent directory (``agent.json``), that file itself, or, with
+    ``trust=True`` only, SB3's own files (a run directory without ``agent.json``, an RL
+    Zoo run directory, a model or checkpoint zip). ``FileNotFoundError`` for a missing
+    path, ``ValueError`` naming the file for anything unreadable or untrusted.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"policy: no such file or directory {p}")
+    safe = _safe_dir(p)
+    if safe is not None:
+        return read_agent(safe)
     return _sb3_agent(p, trust)
+
+
+def load_agent_files(
+    path: str | Path, trust: bool = False
+) -> tuple[AgentMetadata, dict[str, np.ndarray], ObsNormalization | None]:
+    """Like :func:`load_agent`, with the weights as numpy arrays (the SB3 ``state_dict``
+    by name): needs neither torch nor SB3 for an agent directory."""
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"policy: no such file or directory {p}")
+    safe = _safe_dir(p)
+    if safe is not None:
+        return read_agent_files(safe)
+    meta, policy, normalization = _sb3_agent(p, trust)
+    state = {k: v.detach().cpu().numpy() for k, v in policy.state_dict().items()}
+    return meta, state, normalization
 
 
 def trained_env(path: str | Path) -> tuple[str, dict[str, Any]] | None:
     """``(env_id, env_kwargs)`` an agent at ``path`` was trained with, read from its JSON
-    metadata only (``agent.json``, else the run's ``run.json``); ``None`` if it records
-    none. Lets ``cmg-gym evaluate`` evaluate an agent in its own env by default."""
+    or YAML records only (``agent.json``, else the run's ``run.json`` or the RL Zoo's
+    ``args.yml`` and ``config.yml``); ``None`` if nothing records them. Lets
+    ``cmg-gym evaluate`` evaluate an agent in its own env by default."""
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f"policy: no such file or directory {p}")
-    if p.is_dir() and (p / AGENT_FILE).is_file():
-        return read_agent_env(p)
-    if p.is_file() and p.name == AGENT_FILE:
-        return read_agent_env(p.parent)
-    _, _, run_json = _sb3_files(p)
-    run = read_run_json(run_json)
-    if not isinstance(run.get("env_kwargs"), dict):
-        return None
-    return str(run.get("env_id", DEFAULT_ENV_ID)), dict(run["env_kwargs"])
+    safe = _safe_dir(p)
+    if safe is not None:
+        return read_agent_env(safe)
+    record = find_sb3_files(p).record
+    return None if record is None else (record.env_id, dict(record.env_kwargs))
+
+
+def _weights_file(meta: AgentMetadata) -> str:
+    src = Path(meta.source)
+    return str(src if meta.trusted else src / "policy.safetensors")
 
 
 def load_policy(
@@ -419,20 +401,27 @@ def load_policy(
     ``path``: see :func:`load_agent` (``trust`` admits SB3's pickle-based files).
     ``config``: the env config to act in (e.g. a :class:`cmg_gym.config.SlewConfig`);
     default: the agent's own training env. ``env_id``: the env id to act in (default
-    the agent's). The agent is refused (``ValueError``) when its observation or action
-    shape differs from the env's, and when its env id or env kwargs (any but
-    ``scenario``) differ, unless ``allow_env_mismatch`` is ``True`` or names every
-    differing kwarg; then it loads with an :class:`EnvMismatchWarning` listing them.
-    Applies the saved observation normalization and, for residual agents, adds the
-    classical base policy built for ``config``.
+    the agent's; required for SB3 files that record none). The agent is refused
+    (``ValueError``) when its observation or action shape differs from the env's, and
+    when its env id or env kwargs (any but ``scenario``) differ, unless
+    ``allow_env_mismatch`` is ``True`` or names every differing kwarg; then it loads with
+    an :class:`EnvMismatchWarning` listing them. The policy is an
+    :class:`~training.inference.AgentPolicy` (normalization and action squashing
+    included) and, for residual agents, a :class:`ResidualPolicy` adding the classical
+    base policy built for ``config``.
     """
-    meta, network, normalization = load_agent(path, trust=trust)
+    meta, state, normalization = load_agent_files(path, trust=trust)
     acting_id = env_id or meta.env_id
+    if acting_id is None:
+        raise ValueError(
+            f"policy: {path} records no env id (no run.json or RL Zoo args.yml beside it); "
+            "give the env it was trained in: env_id and its config (--env-id, --env-kwarg)"
+        )
     trained = acting_env(meta.env_id, meta.env_kwargs) if meta.env_kwargs is not None else None
     if config is None:
         if trained is None:
             raise ValueError(
-                f"policy: {path} records no env kwargs (an SB3 zip without run.json); "
+                f"policy: {path} records no env kwargs (an SB3 zip nothing records); "
                 "give the config of the env to evaluate it in"
             )
         env = trained if acting_id == meta.env_id else acting_env(acting_id, meta.env_kwargs)
@@ -448,12 +437,12 @@ def load_policy(
                 f"these kwargs has {tuple(theirs)}"
             )
     diffs: dict[str, tuple[Any, Any]] = {}
-    if acting_id != meta.env_id:
+    if meta.env_id is not None and acting_id != meta.env_id:
         diffs["env_id"] = (meta.env_id, acting_id)
     elif trained is not None:
         diffs.update(env_mismatch(trained.config, env.config))
     else:
-        # No recorded kwargs (a bare zip): the observation bounds hold the horizon and rate bound.
+        # Nothing recorded (a plain zip): the observation bounds hold the horizon and rate bound.
         space = env.observation_space
         if not (
             np.array_equal(meta.observation_space.low, space.low)
@@ -479,7 +468,7 @@ def load_policy(
             ),
             stacklevel=2,
         )
-    agent = SB3Policy(network, normalization, meta, diffs)
+    agent = agent_policy(meta, state, normalization, f"policy: {_weights_file(meta)}", diffs)
     if meta.residual is None:
         return agent
     return ResidualPolicy(

@@ -151,8 +151,12 @@ def classical_spec(name: str) -> PolicySpec:
     )
 
 
-def agent_spec(path: str | os.PathLike[str], name: str | None = None) -> PolicySpec:
-    """A trained agent (an agent directory in the safe format) acting in its own env id."""
+def agent_spec(
+    path: str | os.PathLike[str], name: str | None = None, trust: bool = False
+) -> PolicySpec:
+    """A trained agent acting in its own env id: an agent directory in the safe format,
+    or, with ``trust`` (they are unpickled), SB3's own files whose run records the env
+    (a ``cmg-gym train`` run, an RL Zoo run directory or one of their zips)."""
     from training.agents import load_policy
 
     p = Path(path)
@@ -160,7 +164,11 @@ def agent_spec(path: str | os.PathLike[str], name: str | None = None) -> PolicyS
         raise ValueError(f"policy: no such agent directory {str(p)!r}")
     trained = load_policy.trained_env(p)
     if trained is None:
-        raise ValueError(f"policy: {p} records no training env (env id and env kwargs)")
+        raise ValueError(
+            f"policy: {p} records no training env (env id and env kwargs): convert it with "
+            f"`cmg-gym export {p} --trust --out DIR --env-id ID --env-kwarg scenario=NAME` "
+            "and benchmark DIR"
+        )
     env_id, kwargs = trained
     dropped = {k for k in PROTOCOL_KWARGS if k in kwargs}
     base = {k: v for k, v in kwargs.items() if k != "scenario" and k not in dropped}
@@ -172,7 +180,7 @@ def agent_spec(path: str | os.PathLike[str], name: str | None = None) -> PolicyS
             from training.agents import EnvMismatchWarning
 
             warnings.simplefilter("ignore", EnvMismatchWarning)
-            return load_policy(p, config, allow_env_mismatch=allowed)
+            return load_policy(p, config, allow_env_mismatch=allowed, trust=trust)
 
     label = name or (p.name if p.name not in ("best", "run") else p.parent.name)
     trained_on = kwargs.get("scenario", "?")
@@ -185,8 +193,9 @@ def agent_spec(path: str | os.PathLike[str], name: str | None = None) -> PolicyS
     )
 
 
-def resolve_policy(spec: str | PolicySpec) -> PolicySpec:
-    """A ``--policy`` argument as a :class:`PolicySpec`: a classical name or an agent path."""
+def resolve_policy(spec: str | PolicySpec, trust: bool = False) -> PolicySpec:
+    """A ``--policy`` argument as a :class:`PolicySpec`: a classical name or an agent path
+    (``trust``: SB3's own files too)."""
     if isinstance(spec, PolicySpec):
         return spec
     if not isinstance(spec, str) or not spec:
@@ -198,7 +207,7 @@ def resolve_policy(spec: str | PolicySpec) -> PolicySpec:
             f"policy: {spec!r} is neither a classical policy ({', '.join(CLASSICAL)}) nor an "
             "existing agent directory"
         )
-    return agent_spec(spec)
+    return agent_spec(spec, trust=trust)
 
 
 def resolve_families(names: Sequence[str] | None) -> list[Family]:
@@ -411,6 +420,7 @@ def _policies(
     agents: bool | Sequence[str | os.PathLike[str]] | None,
     policies: Sequence[str | PolicySpec] | None,
     quick: bool,
+    trust: bool = False,
 ) -> list[PolicySpec]:
     if classical is not None:
         specs = [classical_spec(n) for n in classical]
@@ -426,8 +436,8 @@ def _policies(
 
         specs += [agent_spec(p) for p in shipped_agents()]
     elif agents is not False:
-        specs += [agent_spec(p) for p in agents]
-    specs += [resolve_policy(p) for p in policies or ()]
+        specs += [agent_spec(p, trust=trust) for p in agents]
+    specs += [resolve_policy(p, trust) for p in policies or ()]
     unique: dict[str, PolicySpec] = {}
     for s in specs:
         if s.name in unique:
@@ -459,6 +469,7 @@ def benchmark(
     json_path: str | os.PathLike[str] | None = None,
     progress: bool = True,
     command: str | None = None,
+    trust: bool = False,
 ) -> dict[str, Any]:
     """Run every policy on every level of every family; write the report and figures.
 
@@ -469,12 +480,13 @@ def benchmark(
     :class:`PolicySpec`). ``episodes`` per level (default 20, with ``quick`` 4), episode
     ``i`` seeded ``seed + i``; ``quick`` runs each family's ``quick_levels``. ``out``:
     where ``BENCHMARK.md`` goes (``None``: no report, no figures); ``figures_dir``:
-    the PNGs (default ``out``). Returns the result dict (also written to ``json_path``).
+    the PNGs (default ``out``). ``trust``: agent paths may be SB3's own files (they are
+    unpickled). Returns the result dict (also written to ``json_path``).
     """
     start = time.monotonic()
     load_start = os.getloadavg()
     fams = resolve_families(families)
-    specs = _policies(classical, agents, policies, quick)
+    specs = _policies(classical, agents, policies, quick, trust)
     n = episodes if episodes is not None else (QUICK_EPISODES if quick else DEFAULT_EPISODES)
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"episodes: must be an integer >= 1, got {n!r}")
@@ -1082,6 +1094,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--figures-dir", default=None, help="where the PNGs go (default --out)")
     p.add_argument("--json", default=None, metavar="PATH", help="write every number here")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--trust", action="store_true",
+        help="also load agents from SB3's own files (zips, pickles: they can run code), "
+        "e.g. an RL Zoo run directory; only files you made yourself",
+    )  # fmt: skip
     p.set_defaults(func=_run)
 
 
@@ -1097,6 +1114,7 @@ def _run(args: argparse.Namespace) -> int:
         figures_dir=args.figures_dir,
         json_path=args.json,
         progress=not args.no_progress,
+        trust=args.trust,
     )
     print(summary_text(report))
     print(f"report: {report['report']}")

@@ -9,7 +9,9 @@ performance and only has to learn what improves on it.
 :class:`ResidualWrapper` wraps one ``CMGSlew-v0`` env (it also works as an RL Zoo
 ``env_wrapper``); :class:`ResidualVecEnv` wraps an SB3 ``VecEnv`` such as
 :class:`training.vec_env.SB3VecEnv` and calls the base policy once per batch.
-Both see the raw observations (they sit under ``VecNormalize``).
+Both see the raw observations (they sit under ``VecNormalize``). The policy that
+acts with a trained correction, :class:`ResidualPolicy`, and the combination rule are in
+:mod:`training.residual_policy` (torch-free) and re-exported here.
 """
 
 from __future__ import annotations
@@ -23,38 +25,23 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
 from baselines.policy import Policy
 from cmg_gym.config import SlewConfig
+from training.residual_policy import (  # re-exported: the torch-free half of residual RL
+    DEFAULT_SCALE,
+    ResidualPolicy,
+    check_scale,
+    combine,
+    make_base_policy,
+)
 
-DEFAULT_SCALE = 0.2
-"""Largest correction, as a fraction of the action range."""
-
-
-def check_scale(scale: float) -> float:
-    """``scale`` as a float in (0, 2]; ``ValueError`` otherwise."""
-    if not isinstance(scale, (int, float)) or not 0.0 < float(scale) <= 2.0:
-        raise ValueError(f"residual scale: must be a number in (0, 2], got {scale!r}")
-    return float(scale)
-
-
-def make_base_policy(name: str, config: SlewConfig) -> Policy:
-    """The classical policy ``name`` for ``config``: ``"reference"`` (the paper's controller
-    with null motion) or any name of ``baselines.policies.POLICY_NAMES``."""
-    if name == "reference":
-        from baselines.reference import ReferencePolicy
-
-        return ReferencePolicy.for_config(config, null_motion=True)
-    from baselines.policies import POLICY_NAMES, make_policy
-
-    if name not in POLICY_NAMES:
-        raise ValueError(
-            f"residual base policy: unknown {name!r}; known: {', '.join(POLICY_NAMES)}"
-        )
-    return make_policy(name, config)
-
-
-def combine(a_base: np.ndarray, a_rl: np.ndarray, scale: float) -> np.ndarray:
-    """``clip(a_base + scale * clip(a_rl, -1, 1), -1, 1)`` as float32."""
-    a = np.asarray(a_base, dtype=np.float64) + scale * np.clip(a_rl, -1.0, 1.0)
-    return np.clip(a, -1.0, 1.0).astype(np.float32)
+__all__ = [
+    "DEFAULT_SCALE",
+    "ResidualPolicy",
+    "ResidualVecEnv",
+    "ResidualWrapper",
+    "check_scale",
+    "combine",
+    "make_base_policy",
+]
 
 
 class ResidualWrapper(gym.Wrapper):
@@ -130,30 +117,3 @@ class ResidualVecEnv(VecEnvWrapper):
         self._obs = np.asarray(obs)
         self._starts = np.asarray(dones, dtype=bool).copy()
         return obs, rewards, dones, infos
-
-
-class ResidualPolicy:
-    """``base`` plus a trained agent's correction, as one ``Policy`` (``predict``).
-
-    ``agent`` is any ``Policy`` on the same (raw) observations, e.g. an SB3 model with its
-    observation normalization applied (:func:`training.agents.load_policy`); its
-    ``metadata`` and ``env_mismatch``, where it has them, are this policy's too.
-    """
-
-    def __init__(self, base: Policy, agent: Policy, scale: float) -> None:
-        self.base, self.agent, self.scale = base, agent, check_scale(scale)
-        self.metadata = getattr(agent, "metadata", None)
-        self.env_mismatch = dict(getattr(agent, "env_mismatch", {}))
-
-    def predict(
-        self,
-        observation: np.ndarray,
-        state: Any = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = True,
-    ) -> tuple[np.ndarray, Any]:
-        a_base, _ = self.base.predict(observation, episode_start=episode_start, deterministic=True)
-        a_rl, state = self.agent.predict(
-            observation, state=state, episode_start=episode_start, deterministic=deterministic
-        )
-        return combine(a_base, a_rl, self.scale), state

@@ -10,11 +10,15 @@ summary describes exactly the shipped agent, also when it is the ``best/`` snaps
 Then it rewrites ``training/pretrained/MANIFEST.json``. A run from before the safe
 format is converted first, which needs ``--trust`` (it unpickles the run's files).
 
-``python -m training.ship convert DIR [DIR ...] [--remove-sb3]`` writes the safe format
-beside SB3's files in each DIR (a run directory, its ``best/``, an agent directory):
-it loads ``model.zip`` and ``vecnormalize.pkl``, which runs their code, so only for
-files you trust; exports; and checks that the exported agent's actions equal the SB3
-model's. ``--remove-sb3`` then deletes the SB3 files. A manifest beside DIR is rewritten.
+``python -m training.ship convert DIR_OR_ZIP [...] --trust [--env-id ID] [--env-kwarg
+K=V] [--remove-sb3]`` writes the safe format beside SB3's files in each place (a
+``cmg-gym train`` run directory, its ``best/``, an RL Zoo run directory, a model zip):
+:func:`convert` loads the model zip and its ``VecNormalize`` pickle, which runs their
+code, so only for files you trust; reads the env id and kwargs from what the run records
+(``run.json``, the Zoo's ``args.yml`` and ``config.yml``; a plain zip needs ``--env-id``
+and ``--env-kwarg``); exports; and checks that the exported agent's actions equal the
+SB3 model's. ``--remove-sb3`` then deletes the SB3 files. A manifest beside DIR is
+rewritten. ``cmg-gym export SRC --trust --out DIR`` does the same into another directory.
 
 ``python -m training.ship manifest [ROOT]`` rewrites ``ROOT/MANIFEST.json`` (default
 ``training/pretrained``).
@@ -43,14 +47,16 @@ from training.agent_format import (
     write_manifest,
 )
 from training.agents import (
-    DEFAULT_ENV_ID,
     PRETRAINED_DIR,
     UnsafeAgentWarning,
+    acting_env,
     load_agent,
+    load_agent_files,
     load_model,
-    read_run_json,
 )
-from training.train import final_evaluation, paper_slew_check
+from training.export import add_conversion_arguments, conversion_env
+from training.inference import agent_policy, rounding_bound
+from training.sb3_files import RUN_FILE, SB3Files, find_sb3_files, read_run_json
 
 SB3_FILES = ("model.zip", "best_model.zip", "vecnormalize.pkl")
 CHECK_OBSERVATIONS = 4096
@@ -68,35 +74,151 @@ def _add_env_id(path: Path, env_id: str) -> None:
             write_json(path, dict(items))
 
 
-def convert(agent_dir: str | Path, remove_sb3: bool = False) -> dict[str, Any]:
-    """Write the safe format beside the SB3 files of ``agent_dir`` (trusted: they are
-    unpickled) and check it acts exactly as the SB3 model; returns what was checked."""
-    agent_dir = Path(agent_dir)
-    print(f"convert: loading SB3 files of {agent_dir} (trusted: this runs their code)")
+def _box_differs(model_space: Any, env_space: Any) -> str | None:
+    """How a model's Box space differs from an env's (shape or bounds), or ``None``."""
+    if tuple(model_space.shape) != tuple(env_space.shape):
+        return f"shape {tuple(model_space.shape)}, the env's {tuple(env_space.shape)}"
+    for name in ("low", "high"):
+        mine, theirs = getattr(model_space, name), getattr(env_space, name)
+        if not np.array_equal(mine, theirs):
+            k = int(np.flatnonzero(mine.ravel() != theirs.ravel())[0])
+            return f"{name}[{k}] {mine.ravel()[k]:g}, the env's {theirs.ravel()[k]:g}"
+    return None
+
+
+def _conversion_env(
+    files: SB3Files, env_id: str | None, env_kwargs: dict[str, Any] | None
+) -> tuple[str, dict[str, Any]]:
+    """The env id and kwargs to record: the run's, where it records them (an ``env_id`` or
+    ``env_kwargs`` given too must agree), else the given ones (both required)."""
+    record = files.record
+    if record is None:
+        if env_id is None or not env_kwargs or "scenario" not in env_kwargs:
+            raise ValueError(
+                f"convert: {files.model} records no env (no run.json, nor the RL Zoo's "
+                "args.yml and config.yml, beside it): give the env it was trained in with "
+                "--env-id ID and --env-kwarg KEY=VALUE, at least scenario=NAME"
+            )
+        return env_id, dict(env_kwargs)
+    if env_id is not None and env_id != record.env_id:
+        raise ValueError(
+            f"convert: {record.source} records env id {record.env_id!r}; --env-id {env_id!r} "
+            "disagrees"
+        )
+    if env_kwargs is not None and env_kwargs != record.env_kwargs:
+        raise ValueError(
+            f"convert: {record.source} records env kwargs {record.env_kwargs!r}; "
+            f"--env-kwarg gives {env_kwargs!r}"
+        )
+    return record.env_id, dict(record.env_kwargs)
+
+
+def convert(
+    src: str | Path,
+    out_dir: str | Path | None = None,
+    *,
+    trust: bool = False,
+    env_id: str | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    remove_sb3: bool = False,
+) -> dict[str, Any]:
+    """Write the safe format of SB3's own files at ``src`` to ``out_dir`` (default: beside
+    the model zip) and check that it acts as the SB3 model; returns what was checked.
+
+    ``src``: a ``cmg-gym train`` run directory or its ``best/``, an RL Zoo run directory
+    (its final model) or any model or checkpoint zip of either, or a plain
+    ``model.save()`` zip with its ``vecnormalize.pkl`` beside it, if any (see
+    :mod:`training.sb3_files`). Loading them runs their code, so ``trust=True`` is
+    required. The env id and kwargs come from what the run records; where nothing does,
+    ``env_id`` and ``env_kwargs`` (with the scenario) are required. The model's spaces
+    must equal that env's. The exported agent must act exactly as the SB3 model when
+    rebuilt in SB3, and within float32 rounding of it through
+    :mod:`training.inference`. ``remove_sb3`` (in place only) then deletes the SB3 files.
+    A manifest beside the output is rewritten. Every failure is a one-line
+    ``ValueError`` naming the file.
+    """
+    src = Path(src)
+    files = find_sb3_files(src)
+    if not trust:
+        raise ValueError(
+            f"convert: {files.model} is SB3's own format, which can run arbitrary code when "
+            "loaded; convert only files you trust, with trust=True (--trust)"
+        )
+    env_id, env_kwargs = _conversion_env(files, env_id, env_kwargs)
+    try:
+        env = acting_env(env_id, env_kwargs)
+    except ValueError as exc:
+        raise ValueError(f"convert: {files.model}: {exc}") from None
+    out = Path(out_dir) if out_dir is not None else files.model.parent
+    in_place = out.resolve() == files.model.parent.resolve()
+    if remove_sb3 and not in_place:
+        raise ValueError("convert: --remove-sb3 only when converting in place (no --out)")
+    print(f"convert: loading SB3 files {files.model} (trusted: this runs their code)")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UnsafeAgentWarning)
-        model, vn, run = load_model(agent_dir, trust=True)
-    if not isinstance(run.get("env_kwargs"), dict):
-        raise ValueError(f"convert: {agent_dir} has no run.json with env_kwargs beside it")
-    env_id = str(run.get("env_id", DEFAULT_ENV_ID))
-    algo = run.get("algo") or type(model).__name__.lower()
+        model, vn, record = load_model(files.model, trust=True)
+    for what, mine, theirs in (
+        ("observation", model.observation_space, env.observation_space),
+        ("action", model.action_space, env.action_space),
+    ):
+        differs = _box_differs(mine, theirs)
+        if differs is not None:
+            raise ValueError(
+                f"convert: {files.model}'s {what} space is not that of {env_id} with "
+                f"env_kwargs {env_kwargs}: {differs} (another env id or kwargs?)"
+            )
+    from training.agent_format import ALGOS
+
+    algo = next(k for k, c in ALGOS.items() if isinstance(model, c))
     normalization = ObsNormalization.from_vec_normalize(vn)
-    export_agent(
-        model.policy,
-        algo,
-        agent_dir,
-        env_id=env_id,
-        env_kwargs=run["env_kwargs"],
-        normalization=normalization,
-        num_timesteps=model.num_timesteps,
-        residual=run.get("residual"),
-        residual_scale=run.get("residual_scale"),
-    )
-    _add_env_id(agent_dir / "run.json", env_id)
-    _add_env_id(agent_dir / "summary.json", env_id)
-    if (agent_dir.parent / MANIFEST_FILE).is_file():
-        write_manifest(agent_dir.parent)
-    _, policy, safe_norm = load_agent(agent_dir)
+    try:
+        export_agent(
+            model.policy,
+            algo,
+            out,
+            env_id=env_id,
+            env_kwargs=env_kwargs,
+            normalization=normalization,
+            num_timesteps=model.num_timesteps,
+            residual=record.residual if record is not None else None,
+            residual_scale=record.residual_scale if record is not None else None,
+        )
+    except ValueError as exc:
+        raise ValueError(f"convert: {files.model}: {exc}") from None
+    if in_place and record is not None and record.source.name == RUN_FILE:
+        _add_env_id(record.source, env_id)
+        _add_env_id(record.source.parent / "summary.json", env_id)
+    if (out.parent / MANIFEST_FILE).is_file():
+        write_manifest(out.parent)
+    check = _check_conversion(model, vn, out)
+    removed = []
+    if remove_sb3:
+        for f in (files.model, files.vecnormalize):
+            if f is not None and f.is_file():
+                f.unlink()
+                removed.append(f.name)
+        if (out.parent / MANIFEST_FILE).is_file():
+            write_manifest(out.parent)
+    return {
+        "agent": str(out),
+        "model": str(files.model),
+        "vecnormalize": str(files.vecnormalize) if files.vecnormalize is not None else None,
+        "recorded_by": str(record.source) if record is not None else None,
+        "algo": algo,
+        "env_id": env_id,
+        "env_kwargs": env_kwargs,
+        "residual": record.residual if record is not None else None,
+        "num_timesteps": int(model.num_timesteps),
+        **check,
+        "removed": removed,
+    }
+
+
+def _check_conversion(model: Any, vn: Any, out: Path) -> dict[str, Any]:
+    """Actions of the exported agent against the SB3 model's on :data:`CHECK_OBSERVATIONS`
+    observations: equal to the bit when rebuilt in SB3, within float32 rounding through
+    the compiled path; ``ValueError`` otherwise."""
+    meta, policy, safe_norm = load_agent(out)
     space = model.observation_space
     obs = np.random.default_rng(0).uniform(
         space.low, space.high, (CHECK_OBSERVATIONS, *space.shape)
@@ -111,25 +233,24 @@ def convert(agent_dir: str | Path, remove_sb3: bool = False) -> dict[str, Any]:
     )
     if not np.array_equal(expected, got):
         raise ValueError(
-            f"convert: {agent_dir}: the exported agent's actions differ from the SB3 model's "
+            f"convert: {out}: the exported agent's actions differ from the SB3 model's "
             f"by up to {np.max(np.abs(expected - got)):.3g}"
         )
-    removed = []
-    if remove_sb3:
-        for name in SB3_FILES:
-            if (agent_dir / name).is_file():
-                (agent_dir / name).unlink()
-                removed.append(name)
-        if (agent_dir.parent / MANIFEST_FILE).is_file():
-            write_manifest(agent_dir.parent)
+    _, state, _ = load_agent_files(out)
+    compiled = agent_policy(meta, state, safe_norm, f"convert: {out}")
+    flat = obs.reshape(len(obs), -1)
+    fast, _ = compiled.predict(obs)
+    diff = np.abs(fast.reshape(len(obs), -1) - expected.reshape(len(obs), -1))
+    bound = rounding_bound(compiled.actor, flat)
+    if np.any(diff > bound):
+        raise ValueError(
+            f"convert: {out}: the compiled forward pass differs from the SB3 model by up to "
+            f"{diff.max():.3g}, beyond float32 rounding"
+        )
     return {
-        "agent": str(agent_dir),
-        "algo": algo,
-        "env_id": env_id,
-        "num_timesteps": int(model.num_timesteps),
         "checked_observations": CHECK_OBSERVATIONS,
         "actions_equal": True,
-        "removed": removed,
+        "compiled_max_difference": float(diff.max()),
     }
 
 
@@ -152,7 +273,9 @@ def ship(
                 f"ship: {src} has no {AGENT_FILE} (a run from before the safe format); "
                 "pass --trust to convert its SB3 files (this unpickles them)"
             )
-        convert(src)
+        convert(src, trust=True)
+    from training.train import final_evaluation, paper_slew_check
+
     run = read_run_json(run_dir / "run.json")
     if not run:
         raise FileNotFoundError(f"ship: {run_dir / 'run.json'} not found")
@@ -189,43 +312,63 @@ def ship(
     return summary
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    try:
+        out = _run(argv)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"ship: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+def _run(argv: list[str]) -> Any:
     if argv[:1] == ["convert"]:
         parser = argparse.ArgumentParser(
             prog="python -m training.ship convert",
-            description="write the safe agent format beside trusted SB3 files",
+            description="write the safe agent format beside trusted SB3 files, in place "
+            "(cmg-gym export converts to another directory)",
         )
-        parser.add_argument("dirs", nargs="+", metavar="DIR")
+        parser.add_argument("dirs", nargs="+", metavar="DIR_OR_ZIP")
+        add_conversion_arguments(parser)
         parser.add_argument(
-            "--remove-sb3", action="store_true", help="delete model.zip and vecnormalize.pkl"
+            "--remove-sb3", action="store_true", help="delete the model zip and its statistics"
         )
         args = parser.parse_args(argv[1:])
-        out: Any = [convert(d, args.remove_sb3) for d in args.dirs]
-    elif argv[:1] == ["manifest"]:
+        env_id, env_kwargs = conversion_env(args)
+        return [
+            convert(
+                d,
+                trust=args.trust,
+                env_id=env_id,
+                env_kwargs=env_kwargs,
+                remove_sb3=args.remove_sb3,
+            )
+            for d in args.dirs
+        ]
+    if argv[:1] == ["manifest"]:
         parser = argparse.ArgumentParser(
             prog="python -m training.ship manifest", description="rewrite ROOT/MANIFEST.json"
         )
         parser.add_argument("root", nargs="?", default=str(PRETRAINED_DIR))
-        out = {"manifest": str(write_manifest(parser.parse_args(argv[1:]).root))}
-    else:
-        parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-        parser.add_argument("run_dir")
-        parser.add_argument("name")
-        parser.add_argument("--model", choices=("final", "best"), default="final")
-        parser.add_argument(
-            "--wall-time-s",
-            type=float,
-            default=None,
-            help="wall time to record (default run.json's)",
-        )
-        parser.add_argument(
-            "--trust", action="store_true", help="convert a run without agent.json (unpickles it)"
-        )
-        args = parser.parse_args(argv)
-        out = ship(args.run_dir, args.name, args.model, args.wall_time_s, args.trust)
-    print(json.dumps(out, indent=2))
+        return {"manifest": str(write_manifest(parser.parse_args(argv[1:]).root))}
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dir")
+    parser.add_argument("name")
+    parser.add_argument("--model", choices=("final", "best"), default="final")
+    parser.add_argument(
+        "--wall-time-s",
+        type=float,
+        default=None,
+        help="wall time to record (default run.json's)",
+    )
+    parser.add_argument(
+        "--trust", action="store_true", help="convert a run without agent.json (unpickles it)"
+    )
+    args = parser.parse_args(argv)
+    return ship(args.run_dir, args.name, args.model, args.wall_time_s, args.trust)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
