@@ -199,7 +199,7 @@ def test_evaluate_twice_gives_same_numbers(ppo_run):
 def test_bad_model_files_give_clear_errors(ppo_run, tmp_path):
     """SB3's own files (loaded with trust only); tests/test_agent_security.py has the rest."""
     cfg = SlewConfig(**ENV_KWARGS)
-    trusted = functools.partial(load_policy, trust=True)
+    trusted = functools.partial(load_policy, trust=True, env_id="CMGSlew-v0")
     with pytest.raises(FileNotFoundError, match="nothing.zip"):
         trusted(str(tmp_path / "nothing.zip"), cfg)
     not_zip = tmp_path / "garbage.zip"

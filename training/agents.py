@@ -162,10 +162,11 @@ def _describe(diffs: dict[str, tuple[Any, Any]]) -> str:
 # -- SB3's own files (trusted only) ----------------------------------------------------------
 
 
-def _zip_algo(zip_path: Path, record: TrainingRecord | None) -> str:
-    """Check a model zip's members and return its algorithm (the record's, else the one
-    its ``data`` names). Reads the ``data`` JSON as text and the ``.pth`` members with
-    torch's ``weights_only`` loader: nothing is deserialized into objects."""
+def _zip_algo(zip_path: Path, declared: tuple[str, Path] | None) -> str:
+    """Check a model zip's members and return its algorithm (the one the run's files
+    name, ``declared``, checked against the zip's policy class). Reads the ``data`` JSON
+    as text and the ``.pth`` members with torch's ``weights_only`` loader: nothing is
+    deserialized into objects."""
     import torch
 
     if not zipfile.is_zipfile(zip_path):
@@ -199,19 +200,20 @@ def _zip_algo(zip_path: Path, record: TrainingRecord | None) -> str:
     module = str(policy_class.get("__module__", "")) if isinstance(policy_class, dict) else ""
     # PPO's policy class is SB3's common ActorCriticPolicy; SAC's and TD3's name their algo.
     found = next((name for name in ("sac", "td3") if f".{name}." in module), "ppo")
-    if record is None or record.algo is None:
+    if declared is None:
         return found
-    if record.algo not in POLICY_CLASS_NAMES:
+    algo, source = declared
+    if algo not in POLICY_CLASS_NAMES:
         raise ValueError(
-            f"policy: {record.source} records algo {record.algo!r}; agents can be "
+            f"policy: {source} says the algo is {algo!r}; agents can be "
             f"{', '.join(POLICY_CLASS_NAMES)}"
         )
-    if record.algo != found:
+    if algo != found:
         raise ValueError(
-            f"policy: {record.source} records algo {record.algo!r}, but {zip_path} holds a "
-            f"{found} policy ({module})"
+            f"policy: {source} says {algo.upper()}, but {zip_path} holds a {found.upper()} "
+            f"policy ({module or 'no policy class'})"
         )
-    return record.algo
+    return algo
 
 
 def _first_line(exc: BaseException) -> str:
@@ -251,7 +253,6 @@ def load_model(
     files = find_sb3_files(path)
     if not trust:
         raise _untrusted(path, files)
-    algo = _zip_algo(files.model, files.record)
     warnings.warn(
         UnsafeAgentWarning(
             f"policy: loading SB3 files {files.model}"
@@ -260,6 +261,7 @@ def load_model(
         ),
         stacklevel=3,
     )
+    algo = _zip_algo(files.model, files.algo)
     from stable_baselines3.common.vec_env import VecNormalize
 
     from training.agent_format import ALGOS

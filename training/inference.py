@@ -308,7 +308,8 @@ def rounding_bound(actor: MlpActor, obs: np.ndarray) -> np.ndarray:
     """``(N, a)``: the scale of float32 rounding in ``actor``'s actions at observations
     ``obs`` ``(N, d)``. Machine epsilon times the magnitude each output accumulates, the
     sum of ``|weight| * |input|`` carried through the layers (times each activation's
-    largest slope), times the output's rescaling to the box. Two float32 implementations
+    largest slope), times the output's rescaling to the box, plus the rounding of that
+    rescaling. Two float32 implementations
     of one actor (SB3's, this one, ONNX Runtime's) differ by a small fraction of it: sums
     of many terms cancel (at the edges of the observation box the shipped agents' actions
     are ~1e-5 from the exact result in SB3 and here alike) and rounding errors add up as a
@@ -319,8 +320,11 @@ def rounding_bound(actor: MlpActor, obs: np.ndarray) -> np.ndarray:
     for layer in spec.layers:
         slope = _LIPSCHITZ.get(layer.activation, 1.0)
         m = slope * (m @ np.abs(layer.weight.astype(np.float64)) + np.abs(layer.bias))
-    out_scale = 0.5 * (spec.high - spec.low).astype(np.float64) if spec.squash else 1.0
-    return np.finfo(np.float32).eps * m * out_scale
+    if spec.squash:
+        low, high = spec.low.astype(np.float64), spec.high.astype(np.float64)
+        # plus the rounding of the rescaling itself, of the size of the box's numbers
+        m = m * 0.5 * (high - low) + np.abs(low) + np.abs(high) + (high - low)
+    return np.finfo(np.float32).eps * m
 
 
 class AgentPolicy:

@@ -73,6 +73,8 @@ class SB3Files:
     vecnormalize: Path | None
     record: TrainingRecord | None
     """``None`` where nothing records the env (a plain zip)."""
+    algo: tuple[str, Path] | None = None
+    """The algorithm the run's files name, and the file (also where they record no env)."""
 
 
 # -- the RL Zoo's YAML ----------------------------------------------------------------------
@@ -291,12 +293,15 @@ def find_sb3_files(path: str | Path) -> SB3Files:
     if params is not None:
         record: TrainingRecord | None = zoo_record(params)
         norm = params / "vecnormalize.pkl"
+        algo = (record.algo, record.source) if record.algo is not None else None
     else:
         run_json = run_dir / RUN_FILE
         if not run_json.is_file() and zip_path.name == "best_model.zip":
             run_json = run_dir.parent / RUN_FILE  # a cmg-gym run's best/
         record = run_record(run_json)
         norm = zip_path.parent / "vecnormalize.pkl"
+        declared = read_run_json(run_json).get("algo")
+        algo = (declared.lower(), run_json) if isinstance(declared, str) else None
     if checkpoint is not None:
         # A checkpoint's statistics are its own (SB3's CheckpointCallback with
         # save_vecnormalize), never the run's final ones.
@@ -310,4 +315,4 @@ def find_sb3_files(path: str | Path) -> SB3Files:
                 f"{record.source.parent / 'config.yml'} normalizes observations"
             )
         norm = None
-    return SB3Files(zip_path, norm, record)
+    return SB3Files(zip_path, norm, record, algo)
