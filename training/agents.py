@@ -32,6 +32,7 @@ import dataclasses
 import io
 import json
 import pickle
+import sys
 import warnings
 import zipfile
 from collections.abc import Collection
@@ -216,6 +217,15 @@ def _zip_algo(zip_path: Path, declared: tuple[str, Path] | None) -> str:
     return algo
 
 
+def _warn_caller(warning: Warning) -> None:
+    """Warn at the first caller outside this module (the loaders reach :func:`load_model`
+    through one to three of its functions)."""
+    frame, level = sys._getframe(1), 2
+    while frame is not None and frame.f_globals.get("__name__") == __name__:
+        frame, level = frame.f_back, level + 1
+    warnings.warn(warning, stacklevel=level)
+
+
 def _first_line(exc: BaseException) -> str:
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
@@ -253,13 +263,12 @@ def load_model(
     files = find_sb3_files(path)
     if not trust:
         raise _untrusted(path, files)
-    warnings.warn(
+    _warn_caller(
         UnsafeAgentWarning(
             f"policy: loading SB3 files {files.model}"
             + (f" and {files.vecnormalize}" if files.vecnormalize is not None else "")
             + " with trust=True: they can run arbitrary code; load only files you made yourself"
-        ),
-        stacklevel=3,
+        )
     )
     algo = _zip_algo(files.model, files.algo)
     from stable_baselines3.common.vec_env import VecNormalize
@@ -380,9 +389,19 @@ def trained_env(path: str | Path) -> tuple[str, dict[str, Any]] | None:
         raise FileNotFoundError(f"policy: no such file or directory {p}")
     safe = _safe_dir(p)
     if safe is not None:
-        return read_agent_env(safe)
-    record = find_sb3_files(p).record
-    return None if record is None else (record.env_id, dict(record.env_kwargs))
+        env_id, env_kwargs = read_agent_env(safe)
+        source: Path = safe / AGENT_FILE
+    else:
+        record = find_sb3_files(p).record
+        if record is None:
+            return None
+        env_id, env_kwargs, source = record.env_id, dict(record.env_kwargs), record.source
+    if env_id not in cmg_env_ids():
+        raise ValueError(
+            f"policy: {source} records env id {env_id!r}, not a cmg-gym env "
+            f"({', '.join(cmg_env_ids())})"
+        )
+    return env_id, env_kwargs
 
 
 def _weights_file(meta: AgentMetadata) -> str:
@@ -419,7 +438,12 @@ def load_policy(
             f"policy: {path} records no env id (no run.json or RL Zoo args.yml beside it); "
             "give the env it was trained in: env_id and its config (--env-id, --env-kwarg)"
         )
-    trained = acting_env(meta.env_id, meta.env_kwargs) if meta.env_kwargs is not None else None
+    try:
+        trained = acting_env(meta.env_id, meta.env_kwargs) if meta.env_kwargs is not None else None
+    except ValueError as exc:
+        raise ValueError(
+            f"policy: {path} was trained in an env this cmg-gym has not: {exc}"
+        ) from None
     if config is None:
         if trained is None:
             raise ValueError(
