@@ -14,7 +14,11 @@ Part 2, an evaluation split: ``baselines.evaluation.evaluate`` one episode at a 
 the wall time spent in the policy's ``predict`` and in the env's ``step``, for the
 compiled path and for SB3's policy.
 
-    python scripts/policy_speed.py [--agents ppo sac ppo_steering_s1] [--episodes 5]
+Part 3 (``--metrics N``): every shipped agent N episodes in its own env and scenario,
+through both paths: the success rates, and how far float32 rounding of the other forward
+pass moves the continuous metrics.
+
+    python scripts/policy_speed.py [--agents ppo sac ppo_steering_s1] [--episodes 5] [--metrics 20]
 """
 
 from __future__ import annotations
@@ -183,17 +187,54 @@ def _with_base(compiled: Any, path: Path) -> Any:
     return sb3
 
 
+def metric_shifts(episodes: int) -> None:
+    """Every shipped agent in its own env and scenario, through the compiled path and
+    through SB3's policy: success rates and the largest change of continuous metrics."""
+    from training.agents import shipped_agents
+
+    print(f"\nevery shipped agent, {episodes} episodes (seeds 0..) in its own env: compiled "
+          "path against SB3's policy")  # fmt: skip
+    keys = ("final_error_deg", "min_singularity_measure", "gimbal_effort_rad2_per_s",
+            "episode_return")  # fmt: skip
+    print(f"  {'agent':18s} {'success SB3 / compiled':>23s}  largest |change| of "
+          + ", ".join(keys))  # fmt: skip
+    for path in shipped_agents():
+        compiled = load_policy(path)
+        meta = compiled.metadata
+        kwargs = {k: v for k, v in meta.env_kwargs.items() if k != "scenario"}
+        scenario = meta.env_kwargs.get("scenario", "paper")
+        runs = [
+            evaluate(policy, scenario, episodes, 0, kwargs, False, env_id=meta.env_id)
+            for policy in (_with_base(compiled, path), compiled)
+        ]
+        old, new = runs
+        changes = [
+            max(
+                abs((a[k] or 0.0) - (b[k] or 0.0))
+                for a, b in zip(old.episodes, new.episodes, strict=True)
+            )
+            for k in keys
+        ]
+        print(f"  {path.name:18s} {old.aggregate['success_rate']:>10.0%} / "
+              f"{new.aggregate['success_rate']:<10.0%}  "
+              + ", ".join(f"{c:.2g}" for c in changes))  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--agents", nargs="+", default=["ppo", "sac", "ppo_steering_s1"],
                    help="shipped agents (names under training/pretrained)")  # fmt: skip
     p.add_argument("--episodes", type=int, default=5)
+    p.add_argument("--metrics", type=int, default=0, metavar="N",
+                   help="also evaluate every shipped agent N episodes both ways")  # fmt: skip
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     agents = {name: PRETRAINED_DIR / name for name in args.agents}
     with tempfile.TemporaryDirectory() as tmp:
         step_table({**agents, "sac 256x256": default_size_sac(Path(tmp) / "sac256")})
     evaluation_split(agents, args.episodes)
+    if args.metrics:
+        metric_shifts(args.metrics)
 
 
 if __name__ == "__main__":
