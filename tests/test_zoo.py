@@ -241,3 +241,26 @@ def test_malformed_zoo_files_give_one_line_errors(zoo_run, tmp_path, case, capsy
         err = _cli_error(argv, capsys)
         assert re.search(pattern, err), err
     assert not (tmp_path / "agent").exists() and not (run / "ran").exists()
+
+
+def test_the_zoo_yaml_loader_admits_only_plain_data(tmp_path):
+    from training.sb3_files import _normalizes_obs, read_zoo_yaml
+
+    path = tmp_path / "config.yml"
+    path.write_text(
+        "!!python/object/apply:collections.OrderedDict\n"
+        "- - - train_freq\n    - !!python/tuple [1, episode]\n  - - gamma\n    - 0.99\n"
+    )
+    assert read_zoo_yaml(path) == {"train_freq": (1, "episode"), "gamma": 0.99}
+    for text in ("!!python/name:os.system ''\n", "!!python/object/new:builtins.list []\n", "- 1\n"):
+        path.write_text(text)
+        with pytest.raises(ValueError, match=f"{path}"):
+            read_zoo_yaml(path)
+    for value, normalizes in (
+        (None, False), (True, True), ({"norm_obs": False}, False),
+        ("dict(norm_obs=True, norm_reward=False)", True), ("{'norm_obs': False}", False),
+        ("dict(norm_reward=True)", True),
+    ):  # fmt: skip
+        assert _normalizes_obs(value, path) is normalizes
+    with pytest.raises(ValueError, match="normalize .* is not a dict of literals"):
+        _normalizes_obs("dict(norm_obs=__import__('os'))", path)

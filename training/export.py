@@ -120,11 +120,11 @@ def onnx_model(policy: AgentPolicy) -> Any:
     if actor.normalization is not None:
         nodes += [
             helper.make_node("Cast", [x], ["obs64"], to=TensorProto.DOUBLE, name="to_double"),
-            helper.make_node("Sub", ["obs64", const("obs_mean", actor._shift, np.float64)], ["centered"], name="sub_mean"),
-            helper.make_node("Div", ["centered", const("obs_std", actor._scale, np.float64)], ["scaled"], name="div_std"),
+            helper.make_node("Sub", ["obs64", const("obs_mean", actor.obs_shift, np.float64)], ["centered"], name="sub_mean"),
+            helper.make_node("Div", ["centered", const("obs_std", actor.obs_scale, np.float64)], ["scaled"], name="div_std"),
             helper.make_node(
                 "Clip",
-                ["scaled", const("clip_lo", -actor._clip, np.float64), const("clip_hi", actor._clip, np.float64)],
+                ["scaled", const("clip_lo", -actor.obs_clip, np.float64), const("clip_hi", actor.obs_clip, np.float64)],
                 ["clipped"],
                 name="clip_obs",
             ),

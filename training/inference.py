@@ -164,6 +164,8 @@ def actor_from_state(
     for key in ("net_arch", "activation_fn"):
         if key not in policy_kwargs:
             raise ValueError(f"{where}: policy_kwargs has no {key!r}")
+    if policy_kwargs.get("features_extractor_kwargs"):
+        raise ValueError(f"{where}: FlattenExtractor takes no features_extractor_kwargs")
     activation = policy_kwargs["activation_fn"]
     if activation not in ACTIVATION_CODES:
         raise ValueError(f"{where}: activation_fn must be one of {list(ACTIVATION_CODES)}")
@@ -268,18 +270,27 @@ def _mlp_forward(obs, shift, scale, clip_obs, weights, biases, codes, squash, me
 
 
 class MlpActor:
-    """An :class:`ActorSpec` with the observation normalization, compiled (``act``)."""
+    """An :class:`ActorSpec` with the observation normalization, compiled (``act``).
+
+    The normalization is ``clip((obs - obs_shift) / obs_scale, -obs_clip, obs_clip)``
+    (float64 arrays: the statistics' mean and ``sqrt(var + epsilon)``; without statistics
+    0, 1 and infinity).
+    """
 
     def __init__(self, spec: ActorSpec, normalization: ObsNormalization | None) -> None:
         self.spec = spec
         self.normalization = normalization
         n_obs = spec.layers[0].weight.shape[0]
         if normalization is None:
-            self._shift, self._scale, self._clip = np.zeros(n_obs), np.ones(n_obs), math.inf
+            self.obs_shift, self.obs_scale, self.obs_clip = (
+                np.zeros(n_obs),
+                np.ones(n_obs),
+                math.inf,
+            )
         else:
-            self._shift = np.ascontiguousarray(normalization.mean.ravel(), dtype=np.float64)
-            self._scale = np.sqrt(normalization.var.ravel() + normalization.epsilon)
-            self._clip = float(normalization.clip_obs)
+            self.obs_shift = np.ascontiguousarray(normalization.mean.ravel(), dtype=np.float64)
+            self.obs_scale = np.sqrt(normalization.var.ravel() + normalization.epsilon)
+            self.obs_clip = float(normalization.clip_obs)
         self._weights = tuple(layer.weight for layer in spec.layers)
         self._biases = tuple(layer.bias for layer in spec.layers)
         self._codes = np.array([ACTIVATION_CODES[layer.activation] for layer in spec.layers])
@@ -296,7 +307,7 @@ class MlpActor:
         obs = np.ascontiguousarray(obs, dtype=np.float32)
         out = np.empty((obs.shape[0], self.n_act), dtype=np.float32)
         finite = _mlp_forward(
-            obs, self._shift, self._scale, self._clip, self._weights, self._biases,
+            obs, self.obs_shift, self.obs_scale, self.obs_clip, self._weights, self._biases,
             self._codes, self.spec.squash, self._mean_clip, self._box, out,
         )  # fmt: skip
         if not finite:
@@ -315,8 +326,8 @@ def rounding_bound(actor: MlpActor, obs: np.ndarray) -> np.ndarray:
     are ~1e-5 from the exact result in SB3 and here alike) and rounding errors add up as a
     random walk, not at their worst."""
     spec = actor.spec
-    x = (np.asarray(obs, dtype=np.float32).astype(np.float64) - actor._shift) / actor._scale
-    m = np.abs(np.clip(x, -actor._clip, actor._clip).astype(np.float32)).astype(np.float64)
+    x = (np.asarray(obs, dtype=np.float32).astype(np.float64) - actor.obs_shift) / actor.obs_scale
+    m = np.abs(np.clip(x, -actor.obs_clip, actor.obs_clip).astype(np.float32)).astype(np.float64)
     for layer in spec.layers:
         slope = _LIPSCHITZ.get(layer.activation, 1.0)
         m = slope * (m @ np.abs(layer.weight.astype(np.float64)) + np.abs(layer.bias))
