@@ -202,13 +202,51 @@ def actor_from_state(
 # -- the compiled forward pass -------------------------------------------------------------
 
 
-@numba.njit(cache=True, inline="always")
+# Eigen's float tanh (generic_fast_tanh_float, Eigen/src/Core/MathFunctionsImpl.h): a
+# [13/6] rational function of the input clamped to +-7.905 (where tanh rounds to 1), and
+# tanh(x) = x below 4e-4. Within 6 ulp of the exact tanh (libm's: 2, torch's: 1), and
+# branch-free, so that LLVM vectorizes a layer's activations; libm's tanh is a call per
+# value, which at 64-256 values per layer cost more than the layer's sums.
+_TANH_CLAMP = np.float32(7.90531110763549805)
+_TANH_P = tuple(
+    np.float32(c)
+    for c in (
+        -2.76076847742355e-16, 2.00018790482477e-13, -8.60467152213735e-11,
+        5.12229709037114e-08, 1.48572235717979e-05, 6.37261928875436e-04,
+        4.89352455891786e-03,
+    )
+)  # fmt: skip
+_TANH_Q = tuple(
+    np.float32(c)
+    for c in (
+        1.19825839466702e-06,
+        1.18534705686654e-04,
+        2.26843463243900e-03,
+        4.89352518554385e-03,
+    )
+)
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _tanh(x: np.float32) -> np.float32:
+    c = min(max(x, -_TANH_CLAMP), _TANH_CLAMP)
+    c2 = c * c
+    p = _TANH_P[0]
+    for coef in _TANH_P[1:]:
+        p = p * c2 + coef
+    q = _TANH_Q[0]
+    for coef in _TANH_Q[1:]:
+        q = q * c2 + coef
+    return x if abs(x) < np.float32(0.0004) else (p * c) / q
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _activate(x: np.float32, code: int) -> np.float32:
     # Codes follow ACTIVATION_NAMES' order: ReLU, Tanh, ELU, LeakyReLU, GELU, SiLU, Sigmoid, Identity.
     if code == 0:
         return max(x, np.float32(0.0))
     if code == 1:
-        return np.tanh(x)
+        return _tanh(x)
     if code == 2:  # torch's default alpha = 1
         return x if x > 0 else np.float32(math.expm1(x))
     if code == 3:  # torch's default negative_slope = 0.01
@@ -222,7 +260,7 @@ def _activate(x: np.float32, code: int) -> np.float32:
     return x
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _mlp_forward(obs, shift, scale, clip_obs, weights, biases, codes, squash, mean_clip, box, out):
     """Actions of a batch: ``out[r] = head(layers(normalize(obs[r])))``; ``False`` (and
     ``out`` incomplete) if an observation is not finite.
@@ -256,14 +294,24 @@ def _mlp_forward(obs, shift, scale, clip_obs, weights, biases, codes, squash, me
                 xj = x[j]
                 for i in range(n_out):
                     h[i] += w[j, i] * xj
-            for i in range(n_out):
-                x[i] = _activate(h[i], codes[k])
+            code = codes[k]
+            # The usual cases, ReLU (SAC, TD3) and Tanh (PPO), as loops LLVM vectorizes
+            if code == 0:
+                for i in range(n_out):
+                    x[i] = max(h[i], np.float32(0.0))
+            elif code == 1:
+                for i in range(n_out):
+                    x[i] = _tanh(h[i])
+            else:
+                for i in range(n_out):
+                    x[i] = _activate(h[i], code)
         for i in range(out.shape[1]):
             y = x[i]
             if squash:
                 if mean_clip > 0:
                     y = min(max(y, -mean_clip), mean_clip)
-                # SB3's unscale_action, in its float32 order of operations
+                # SB3's unscale_action, in its float32 order of operations (libm's
+                # tanh: a few values per observation, where its accuracy counts most)
                 y = low[i] + half * (np.tanh(y) + one) * (high[i] - low[i])
             out[r, i] = min(max(y, low[i]), high[i])
     return True
