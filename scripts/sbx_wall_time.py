@@ -56,7 +56,15 @@ class Milestones(BaseCallback):
     def _on_step(self) -> bool:
         train_s = time.monotonic() - self.start - self.eval_s
         if self.num_timesteps < self.next:
-            return train_s < self.max_s
+            if train_s < self.max_s:
+                return True
+            self.log.append(
+                {"timesteps": int(self.num_timesteps), "train_wall_time_s": train_s,
+                 "steps_per_s": self.num_timesteps / train_s, "stopped": "max-minutes"}
+            )  # fmt: skip
+            print(f"{self.num_timesteps:>8d} steps  {train_s / 60:6.1f} min  "
+                  f"{self.num_timesteps / train_s:6.0f} steps/s  (time is up)", flush=True)  # fmt: skip
+            return False
         self.next += self.every
         t0 = time.monotonic()
         self.export(self.model, self.out)

@@ -185,11 +185,9 @@ def _zip_algo(zip_path: Path, declared: tuple[str, Path] | None) -> str:
                 try:  # weights_only: tensors and containers only, nothing is called
                     torch.load(io.BytesIO(zf.read(member)), map_location="cpu", weights_only=True)
                 except Exception as exc:
-                    first = (
-                        str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-                    )
                     raise ValueError(
-                        f"policy: {zip_path}: its {member!r} is not a readable torch file: {first}"
+                        f"policy: {zip_path}: its {member!r} is not a readable torch file: "
+                        f"{_first_line(exc)}"
                     ) from None
     except (zipfile.BadZipFile, EOFError, OSError, UnicodeDecodeError) as exc:
         raise ValueError(f"policy: {zip_path} is not a readable zip archive: {exc}") from None
