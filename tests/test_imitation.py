@@ -342,3 +342,19 @@ def test_a_cloned_agent_slews_before_any_rl():
     dagger(policy, norm, ENV_ID, kw, label, cfg, dataset=base)
     assert untrained == 0.0
     assert success() >= 0.75
+
+
+def test_a_memory_agent_exports_to_onnx_with_its_memory_input(bc_run, tmp_path):
+    onnx = pytest.importorskip("onnx")
+    from training.agents import load_agent_files
+    from training.export import export_onnx
+    from training.inference import agent_policy
+
+    out, _ = bc_run
+    meta, state, norm = load_agent_files(out)
+    report = export_onnx(agent_policy(meta, state, norm, "test"), tmp_path / "a.onnx")
+    # the graph reads the memory's input (current and first observation) and matches
+    # the compiled path on it (export_onnx checks 10^4 inputs)
+    assert report["observation_shape"] == [64]
+    props = {p.key: p.value for p in onnx.load(tmp_path / "a.onnx").metadata_props}
+    assert props["memory"] == "first_observation"

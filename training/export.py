@@ -18,8 +18,13 @@ output                 ``action``: float32, ``[batch, *action_shape]``, the dete
                        it to its base law as ``clip(a_base + scale * a_rl, -1, 1)``
 metadata_props         ``format`` (``cmg-gym-agent-onnx``), ``algo``, ``env_id``,
                        ``env_kwargs`` (JSON), ``residual``, ``residual_scale``,
-                       ``num_timesteps``
+                       ``num_timesteps``, ``memory``
 =====================  ===============================================================
+
+An agent with a memory (:mod:`training.memory`) reads its memory's input: ``observation``
+is then ``[batch, slots * k]``, the current observation first (``first_observation``: then
+the episode's first; ``history``: then the previous ones, newest first, at an episode's
+start copies of its first), which the flight code keeps between calls.
 
 The normalization runs in float64, as ``VecNormalize`` computes it, then the network in
 float32: ``Flatten, Cast(double), Sub(mean), Div(sqrt(var + eps)), Clip(+-clip_obs),
@@ -185,6 +190,7 @@ def onnx_model(policy: AgentPolicy) -> Any:
         "residual": str(meta.residual),
         "residual_scale": str(meta.residual_scale),
         "num_timesteps": str(meta.num_timesteps),
+        "memory": str(meta.memory),
     }
     helper.set_model_props(model, props)
     onnx.checker.check_model(model, full_check=True)
@@ -342,6 +348,11 @@ def run(args: argparse.Namespace) -> int:
             f"the compiled path on {o['checked_observations']} observations "
             f"(max difference {o['onnx_max_difference']:.2g})"
         )
+        if meta.memory is not None:
+            print(
+                f"note: an agent with the {meta.memory!r} memory: {INPUT_NAME!r} is its memory's "
+                "input, the current observation first (training.memory.Memory)"
+            )
         if meta.residual is not None:
             print(
                 f"note: a residual agent: {o['output']!r} is the correction; the action is "

@@ -506,6 +506,9 @@ class ImitationConfig:
     """Minibatch size (small: the fit needs thousands of steps to resolve actions of 1e-3)."""
     learning_rate: float = 1e-3
     huber_delta: float = 0.01
+    fit: bool = True
+    """Fit the policy to the labels before RL (false: only label the states an
+    ``--init-from`` agent visits, for the behaviour-cloning steps during RL)."""
     drop_failed: bool = True
     """Leave the expert's failed episodes out of its rollouts (:func:`clean_expert_rollouts`)."""
     seed: int = 1_000_000
@@ -601,8 +604,20 @@ def dagger(
 ) -> tuple[Demonstrations, list[dict[str, Any]]]:
     """Behaviour cloning on the expert's rollouts (round 0, unless ``dataset`` is given),
     then ``config.rounds`` DAgger rounds; trains ``policy`` in place and returns the
-    grown dataset and one record per round (rollout stats and BC losses)."""
+    grown dataset and one record per round (rollout stats and BC losses). With
+    ``config.fit`` false the policy is not fitted: the rounds only label the states it
+    visits (for a behaviour-cloning term during RL on an agent that already acts)."""
     history: list[dict[str, Any]] = []
+
+    def fit(data: Demonstrations, seed: int) -> dict[str, Any] | None:
+        if not config.fit:
+            return None
+        return behaviour_cloning(
+            policy, normalization, data, epochs=config.epochs, batch_size=config.batch_size,
+            learning_rate=config.learning_rate, huber_delta=config.huber_delta, seed=seed,
+            progress=progress,
+        ).__dict__  # fmt: skip
+
     rng = np.random.default_rng(config.seed)
     if dataset is None:
         dataset, stats = rollout(
@@ -615,12 +630,7 @@ def dagger(
         first = {"round": 0, "rollout": stats.to_dict()}
     else:
         first = {"round": 0, "rollout": None, "dataset": "given"}
-    fit = behaviour_cloning(
-        policy, normalization, dataset, epochs=config.epochs, batch_size=config.batch_size,
-        learning_rate=config.learning_rate, huber_delta=config.huber_delta, seed=config.seed,
-        progress=progress,
-    )  # fmt: skip
-    first.update(samples=len(dataset), bc=fit.__dict__)
+    first.update(samples=len(dataset), bc=fit(dataset, config.seed))
     history.append(first)
     if log is not None:
         log(first)
@@ -633,13 +643,8 @@ def dagger(
             noise_std=config.noise_std, progress=progress,
         )  # fmt: skip
         dataset = dataset.extend(new)
-        fit = behaviour_cloning(
-            policy, normalization, dataset, epochs=config.epochs, batch_size=config.batch_size,
-            learning_rate=config.learning_rate, huber_delta=config.huber_delta,
-            seed=config.seed + k, progress=progress,
-        )  # fmt: skip
         record = {"round": k, "beta": beta, "rollout": stats.to_dict(), "samples": len(dataset),
-                  "bc": fit.__dict__}  # fmt: skip
+                  "bc": fit(dataset, config.seed + k)}  # fmt: skip
         history.append(record)
         if log is not None:
             log(record)

@@ -504,11 +504,13 @@ DEMOS_FILE = "demonstrations.npz"
 def _imitate(
     model: BaseAlgorithm, spec: TrainSpec, run_dir: Path, run: dict[str, Any],
     export: Callable[[BaseAlgorithm, str | Path], Path], progress: bool,
+    initialized: bool = False,
 ) -> Demonstrations:  # fmt: skip
     """Behaviour cloning and DAgger into ``model``'s policy before RL: the expert's
-    rollouts set the observation statistics, the dataset goes to ``demonstrations.npz``,
-    the agent as it stands after imitation to ``imitation/`` (safe format), and each
-    round's numbers to ``run.json`` (``imitation``)."""
+    rollouts set the observation statistics (unless the model was ``initialized`` from a
+    trained agent: its own are kept), the dataset goes to ``demonstrations.npz``, the
+    agent as it stands after imitation to ``imitation/`` (safe format), and each round's
+    numbers to ``run.json`` (``imitation``)."""
     cfg = spec.imitation
     assert cfg is not None
     config = acting_env(spec.env_id, spec.env_kwargs).config
@@ -523,7 +525,9 @@ def _imitate(
     demos.metadata["expert"] = cfg.expert
     vn = model.get_vec_normalize_env()
     norm = None
-    if vn is not None and vn.norm_obs:
+    if vn is not None and vn.norm_obs and initialized:
+        norm = ObsNormalization.from_vec_normalize(vn)
+    elif vn is not None and vn.norm_obs:
         norm = normalization_of(demos.observations, model.observation_space, vn.clip_obs)
         vn.obs_rms.mean, vn.obs_rms.var = norm.mean.copy(), norm.var.copy()
         vn.obs_rms.count = norm.count
@@ -532,9 +536,10 @@ def _imitate(
     def log(record: dict[str, Any]) -> None:
         records.append(record)
         r = record.get("rollout") or {}
+        bc = record["bc"]
         print(
-            f"imitation round {record['round']}: {record['samples']} samples, BC mse "
-            f"{record['bc']['train_mse']:.3g}"
+            f"imitation round {record['round']}: {record['samples']} samples"
+            + (f", BC mse {bc['train_mse']:.3g}" if bc else "")
             + (f", rollout success {100 * r['success_rate']:.0f}%" if r else "")
         )
 
@@ -566,8 +571,13 @@ def _fine_tune_callbacks(spec: TrainSpec, demos: Demonstrations, seed: int) -> l
     if cfg.bc_learning_rate > 0:
         out.append(
             BCRegularizer(
-                demos, cfg.bc_learning_rate, cfg.bc_decay, cfg.bc_steps, cfg.batch_size,
-                rollout_steps, seed,
+                demos,
+                cfg.bc_learning_rate,
+                cfg.bc_decay,
+                cfg.bc_steps,
+                cfg.batch_size,
+                rollout_steps,
+                seed,
             )  # fmt: skip
         )
     return out
@@ -893,7 +903,7 @@ def train(
     demos = None
     if spec.imitation is not None:
         if ckpt is None:
-            demos = _imitate(model, spec, run_dir, run, export, progress)
+            demos = _imitate(model, spec, run_dir, run, export, progress, start_from is not None)
         else:
             demos = Demonstrations.load(run_dir / DEMOS_FILE)
     checkpoints = RunCheckpointCallback(

@@ -6,7 +6,7 @@
 #   cmg-gym train --algo ppo --config training/configs/ppo_v1_bc.yml --seed <S> --max-minutes 28
 # The imitation and memory keys are cmg-gym's: RL Zoo does not run this file.
 CMGSlew-v1:
-  n_timesteps: !!float 8e6
+  n_timesteps: !!float 1e7
   policy: MlpPolicy
   n_envs: 32
   normalize: "dict(norm_obs=True, norm_reward=True)"
@@ -20,18 +20,18 @@ CMGSlew-v1:
   target_kl: 0.02
   ent_coef: 0.0
   max_grad_norm: 0.5
-  policy_kwargs: "dict(net_arch=dict(pi=[256, 256], vf=[256, 256]), log_std_init=-5.0)"
+  policy_kwargs: "dict(net_arch=dict(pi=[256, 256], vf=[256, 256]), log_std_init=-3.5)"
   memory: first_observation
   imitation:
     expert: reference
-    episodes: 96
-    rounds: 2
+    episodes: 160
+    rounds: 4
     beta: 0.5
     noise_std: 0.0
     epochs: 10
     critic_warmup: 10
-    bc_learning_rate: !!float 1e-4
-    bc_decay: 0.995
+    bc_learning_rate: !!float 3e-4
+    bc_decay: 0.998
     bc_steps: 8
   env_kwargs:
     scenario: random
