@@ -241,7 +241,7 @@ def test_levels_no_policy_solves():
 
 
 def test_plot_lines_group_agents_by_seed_but_not_classical_policies():
-    from training.benchmark import seed_groups
+    from training.benchmark_plots import seed_groups
 
     names = ["pinv", "ppo_v1_s0", "sac", "ppo_v1_s1", "sac_s1", "sac_residual", "reference_s1"]
     kinds = {n: "agent" for n in names} | {"pinv": "classical", "reference_s1": "classical"}

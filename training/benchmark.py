@@ -35,7 +35,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
+import re
 import shlex
 import sys
 import time
@@ -45,13 +47,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm.auto import tqdm
 
-from baselines.evaluation import MIN_MEASURE_TARGET, evaluate
-from baselines.families import CLASSICAL, FAMILIES, TUNED_GAINS, Family, classical_policy
+from baselines.campaign import (
+    DEFAULT_CHUNK_EPISODES,
+    add_chunk_argument,
+    check_chunk_episodes,
+    chunks,
+)
+from baselines.cluster import RayRunner, RayTarget, Runner, add_ray_argument, runner
+from baselines.evaluation import aggregate, evaluate
+from baselines.families import CLASSICAL, FAMILIES, Family, classical_policy
 from baselines.policy import Policy
-from cmg_gym.io import atomic_write, write_json, write_text
-from training.stats import seed_base
+from cmg_gym.io import jsonable, read_json_object, write_json, write_text
 
 DEFAULT_SEED = 2_000_000
 """First held-out seed: episode ``i`` of every level uses ``DEFAULT_SEED + i``."""
@@ -223,65 +230,168 @@ def _acting_config(spec: PolicySpec, family: Family, level: float) -> Any:
     ).config
 
 
-def run_level(
-    spec: PolicySpec, family: Family, level: float, episodes: int, seed: int
+def run_chunk(
+    spec: PolicySpec,
+    family: Family,
+    level: float,
+    seed: int,
+    start: int,
+    stop: int,
+    options: list[dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
-    """One job: ``spec``'s policy on one family level, ``episodes`` episodes from ``seed``.
+    """Episodes ``start .. stop - 1`` of a job (a policy on a family level), by a new policy.
 
-    Returns the benchmark's result entry (:data:`METRICS`, the full aggregate, each
-    episode's success, wall time); an exception while building or evaluating the policy
-    gives ``status = "failed"`` with its message and no metrics.
+    ``options``: those episodes' reset options. The task of a campaign, run in this
+    process or on a Ray worker. Returns ``{"status": "ok", "episodes": [...],
+    "env_mismatch": [...], "wall_time_s": ...}``, or ``status = "failed"`` with the
+    ``error`` message when building or evaluating the policy raised.
     """
-    start = time.monotonic()
-    kwargs = spec.env_kwargs(family, level)
+    began = time.monotonic()
+    try:
+        policy = spec.build(family, level, _acting_config(spec, family, level))
+        result = evaluate(
+            policy, family.scenario, stop - start, seed + start, options=options,
+            env_kwargs=spec.env_kwargs(family, level), progress=False, policy_name=spec.name,
+            env_id=spec.env_id,
+        )  # fmt: skip
+    except Exception as exc:  # a policy that cannot act on a level is a result, not a crash
+        return {
+            "status": "failed",
+            "error": f"{type(exc).__name__}: {exc}",
+            "wall_time_s": time.monotonic() - began,
+        }
+    return {
+        "status": "ok",
+        "episodes": result.episodes,
+        "env_mismatch": sorted(getattr(policy, "env_mismatch", {})),
+        "wall_time_s": time.monotonic() - began,
+    }
+
+
+def job_tasks(
+    spec: PolicySpec, family: Family, level: float, episodes: int, seed: int, chunk_episodes: int
+) -> list[tuple[Any, ...]]:
+    """The :func:`run_chunk` arguments of one job's episode chunks, in episode order
+    (:func:`baselines.campaign.chunks`)."""
+    options = family.options(level, episodes) if family.options is not None else None
+    return [
+        (spec, family, level, seed, start, stop, None if options is None else options[start:stop])
+        for start, stop in chunks(episodes, chunk_episodes)
+    ]
+
+
+def level_entry(
+    spec: PolicySpec,
+    family: Family,
+    level: float,
+    episodes: int,
+    seed: int,
+    parts: Sequence[dict[str, Any]],
+) -> dict[str, Any]:
+    """The benchmark's result entry of one job from its chunks (:func:`run_chunk`, in
+    episode order): :data:`METRICS`, the full aggregate, each episode's success and the
+    wall time (summed over the chunks); ``status = "failed"`` with the first failed
+    chunk's message, and no metrics, if any chunk raised."""
     entry: dict[str, Any] = {
         "policy": spec.name,
         "family": family.name,
         "level": float(level),
         "env_id": spec.env_id,
-        "env_kwargs": kwargs,
+        "env_kwargs": spec.env_kwargs(family, level),
         "episodes": int(episodes),
         "seed": int(seed),
     }
-    try:
-        policy = spec.build(family, level, _acting_config(spec, family, level))
-        options = family.options(level, episodes) if family.options is not None else None
-        result = evaluate(
-            policy, family.scenario, episodes, seed, env_kwargs=kwargs, options=options,
-            progress=False, policy_name=spec.name, env_id=spec.env_id,
-        )  # fmt: skip
-    except Exception as exc:  # a policy that cannot act on a level is a result, not a crash
+    wall = sum(p["wall_time_s"] for p in parts)
+    failed = next((p for p in parts if p["status"] != "ok"), None)
+    if failed is not None:
         entry.update(
             status="failed",
-            error=f"{type(exc).__name__}: {exc}",
-            wall_time_s=time.monotonic() - start,
+            error=failed["error"],
+            wall_time_s=wall,
             **{key: None for _, key in METRICS},
         )
         return entry
-    a = result.aggregate
+    done = [e for p in parts for e in p["episodes"]]
+    a = aggregate(done)
     entry.update(
         status="ok",
         error=None,
-        wall_time_s=time.monotonic() - start,
+        wall_time_s=wall,
         **{key: a[src] for src, key in METRICS},
-        env_mismatch=sorted(getattr(policy, "env_mismatch", {})),
+        env_mismatch=parts[0]["env_mismatch"],
         aggregate=a,
-        episode_success=[e["success"] for e in result.episodes],
+        episode_success=[e["success"] for e in done],
     )
     return entry
+
+
+def run_level(
+    spec: PolicySpec,
+    family: Family,
+    level: float,
+    episodes: int,
+    seed: int,
+    chunk_episodes: int = DEFAULT_CHUNK_EPISODES,
+) -> dict[str, Any]:
+    """One job in this process: ``spec``'s policy on one family level, ``episodes``
+    episodes from ``seed`` in chunks of ``chunk_episodes`` (:func:`level_entry`)."""
+    tasks = job_tasks(spec, family, level, episodes, seed, chunk_episodes)
+    return level_entry(spec, family, level, episodes, seed, [run_chunk(*t) for t in tasks])
+
+
+class ChunkStore:
+    """The finished chunks of a campaign, one JSON file each under ``directory``, so that
+    an interrupted campaign run again with ``resume`` runs only the chunks it lacks.
+
+    ``directory/campaign.json`` records the settings the chunks belong to (seed,
+    episodes, chunk size, levels, policies); ``resume`` refuses a store of other
+    settings. Without ``resume`` the store starts empty. JSON keeps every float exactly
+    (shortest repr), so a resumed campaign has the numbers of an uninterrupted one.
+    """
+
+    def __init__(self, directory: Path, settings: dict[str, Any], resume: bool) -> None:
+        self.directory = directory
+        settings = json.loads(json.dumps(jsonable(settings)))
+        record = directory / "campaign.json"
+        if resume and record.is_file():
+            recorded = read_json_object(record, "--resume")
+            differ = sorted(
+                k for k in set(settings) | set(recorded) if settings.get(k) != recorded.get(k)
+            )
+            if differ:
+                raise ValueError(
+                    f"--resume: {directory} holds a campaign with other settings "
+                    f"({', '.join(differ)}); run it with those, or without --resume"
+                )
+        else:
+            for old in directory.glob("*/*.json"):
+                old.unlink()
+            write_json(record, settings)
+
+    def path(self, task: tuple[Any, ...]) -> Path:
+        spec, family, level, _, start, stop = task[:6]
+        name = re.sub(r"[^A-Za-z0-9._-]", "_", spec.name)
+        return self.directory / name / f"{family.name}_{level:g}_{start}-{stop}.json"
+
+    def get(self, task: tuple[Any, ...]) -> dict[str, Any] | None:
+        path = self.path(task)
+        return read_json_object(path, "--resume") if path.is_file() else None
+
+    def put(self, task: tuple[Any, ...], part: dict[str, Any]) -> None:
+        write_json(self.path(task), part)
 
 
 # -- the summary: where each policy breaks ------------------------------------------------------
 
 
-def _success(entry: dict[str, Any] | None) -> float:
+def success_of(entry: dict[str, Any] | None) -> float:
     """Success rate of a result entry; a failed (raised) job counts as 0."""
     if entry is None or entry["status"] != "ok":
         return 0.0
     return float(entry["success_rate"])
 
 
-def _index(report: dict[str, Any]) -> dict[tuple[str, str, float], dict[str, Any]]:
+def result_index(report: dict[str, Any]) -> dict[tuple[str, str, float], dict[str, Any]]:
     return {(r["policy"], r["family"], float(r["level"])): r for r in report["results"]}
 
 
@@ -299,7 +409,7 @@ def where_it_breaks(report: dict[str, Any]) -> dict[str, Any]:
     100% at once, or ``None``); and ``no_success_levels``: the family levels at which no
     policy succeeds in a single episode.
     """
-    index = _index(report)
+    index = result_index(report)
     by_policy: dict[str, dict[str, dict[str, Any]]] = {}
     for name in report["policies"]:
         by_policy[name] = {}
@@ -308,7 +418,7 @@ def where_it_breaks(report: dict[str, Any]) -> dict[str, Any]:
             present = [lv for lv in levels if (name, fam, lv) in index]
             if not present:
                 continue
-            rates = {lv: _success(index[(name, fam, lv)]) for lv in present}
+            rates = {lv: success_of(index[(name, fam, lv)]) for lv in present}
             by_policy[name][fam] = {
                 "below_100_level": next((lv for lv in present if rates[lv] < 1.0), None),
                 "below_50_level": next((lv for lv in present if rates[lv] < 0.5), None),
@@ -325,7 +435,9 @@ def where_it_breaks(report: dict[str, Any]) -> dict[str, Any]:
             (
                 lv
                 for lv in levels
-                if all((n, fam, lv) in index and _success(index[(n, fam, lv)]) < 1.0 for n in runs)
+                if all(
+                    (n, fam, lv) in index and success_of(index[(n, fam, lv)]) < 1.0 for n in runs
+                )
             ),
             None,
         )
@@ -340,7 +452,7 @@ def where_it_breaks(report: dict[str, Any]) -> dict[str, Any]:
         {"family": fam, "level": lv}
         for fam, info in report["families"].items()
         for lv in (float(x) for x in info["levels"])
-        if not any(_success(index.get((n, fam, lv))) > 0 for n in report["policies"])
+        if not any(success_of(index.get((n, fam, lv))) > 0 for n in report["policies"])
     ]
     return {"by_policy": by_policy, "every_classical_fails": every, "no_success_levels": unsolved}
 
@@ -354,7 +466,7 @@ def agent_wins(report: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
     higher success rate than every classical policy, but worse pointing or margin than
     one of them.
     """
-    index = _index(report)
+    index = result_index(report)
     classical = [n for n, p in report["policies"].items() if p["kind"] == "classical"]
     others = [n for n, p in report["policies"].items() if p["kind"] != "classical"]
     wins, success_only = [], []
@@ -365,7 +477,7 @@ def agent_wins(report: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
                 if mine is None or mine["status"] != "ok":
                     continue
                 rivals = [index[(c, fam, lv)] for c in classical if (c, fam, lv) in index]
-                if not rivals or any(_success(mine) <= _success(r) for r in rivals):
+                if not rivals or any(success_of(mine) <= success_of(r) for r in rivals):
                     continue
                 worse = [
                     r["policy"]
@@ -376,7 +488,7 @@ def agent_wins(report: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
                         or mine["min_singularity_measure_min"] < r["min_singularity_measure_min"]
                     )
                 ]
-                best = max(rivals, key=_success)
+                best = max(rivals, key=success_of)
                 row = {
                     "policy": name,
                     "family": fam,
@@ -386,7 +498,7 @@ def agent_wins(report: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
                         "settling_time_s_median"
                     ),
                     "best_classical": best["policy"],
-                    "best_classical_success_rate": _success(best),
+                    "best_classical_success_rate": success_of(best),
                     "best_classical_settling_time_s_median": (best.get("aggregate") or {}).get(
                         "settling_time_s_median"
                     ),
@@ -459,6 +571,9 @@ def benchmark(
     json_path: str | os.PathLike[str] | None = None,
     progress: bool = True,
     command: str | None = None,
+    ray: RayTarget = None,
+    chunk_episodes: int = DEFAULT_CHUNK_EPISODES,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Run every policy on every level of every family; write the report and figures.
 
@@ -470,6 +585,12 @@ def benchmark(
     ``i`` seeded ``seed + i``; ``quick`` runs each family's ``quick_levels``. ``out``:
     where ``BENCHMARK.md`` goes (``None``: no report, no figures); ``figures_dir``:
     the PNGs (default ``out``). Returns the result dict (also written to ``json_path``).
+
+    The work is split into tasks of ``chunk_episodes`` episodes of one job (policy,
+    family, level; :mod:`baselines.campaign`), run in this process or, with ``ray``
+    (``True``: a local Ray instance; or a cluster address), as Ray tasks; the numbers do
+    not depend on which. With ``out``, each finished chunk is kept in ``<out>/chunks/``
+    and ``resume`` runs only the chunks an interrupted run of the same settings lacks.
     """
     start = time.monotonic()
     load_start = os.getloadavg()
@@ -480,17 +601,23 @@ def benchmark(
         raise ValueError(f"episodes: must be an integer >= 1, got {n!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed: must be an integer >= 0, got {seed!r}")
+    n, seed, chunk_episodes = int(n), int(seed), check_chunk_episodes(chunk_episodes)
+    if resume and out is None:
+        raise ValueError("--resume: needs --out, the directory of the campaign to continue")
     levels = {f.name: tuple(f.quick_levels or f.levels) if quick else f.levels for f in fams}
     jobs = [
         (s, f, lv) for s in specs for f in fams if f.name not in s.excluded for lv in levels[f.name]
     ]
+    settings = {
+        "seed": seed, "episodes": n, "chunk_episodes": chunk_episodes, "levels": levels,
+        "policies": [[s.name, s.kind, s.env_id, s.source, s.base_kwargs] for s in specs],
+    }  # fmt: skip
+    store = ChunkStore(Path(out) / "chunks", settings, resume) if out is not None else None
     threads = _one_torch_thread() if any(s.kind != "classical" for s in specs) else None
-    results = []
     try:
-        bar = tqdm(jobs, desc="benchmark", unit="job", disable=not progress)
-        for spec, fam, lv in bar:
-            bar.set_postfix_str(f"{spec.name} on {fam.name} {lv:g}")
-            results.append(run_level(spec, fam, lv, int(n), int(seed)))
+        with runner(ray, progress=progress) as run:
+            results = run_jobs(jobs, n, seed, chunk_episodes, run, store)
+            cpus = run.cluster_cpus() if isinstance(run, RayRunner) else None
     finally:
         if threads is not None:
             import torch
@@ -498,9 +625,11 @@ def benchmark(
             torch.set_num_threads(threads)
     report: dict[str, Any] = {
         "command": command if command is not None else shlex.join(["cmg-gym", *sys.argv[1:]]),
-        "seed": int(seed),
-        "episodes": int(n),
+        "seed": seed,
+        "episodes": n,
         "quick": bool(quick),
+        "chunk_episodes": chunk_episodes,
+        "ray": {"address": ray if isinstance(ray, str) else "local", "cpus": cpus} if ray else None,
         "families": {
             f.name: {
                 "description": f.description,
@@ -532,19 +661,67 @@ def benchmark(
     report["load_average_end"] = list(os.getloadavg())
     report["wall_time_s"] = time.monotonic() - start
     if out is not None:
-        out_dir = Path(out)
-        fig_dir = Path(figures_dir) if figures_dir is not None else out_dir
-        figures = {f.name: fig_dir / f"benchmark_{f.name}.png" for f in fams}
-        for fam in fams:
-            plot_family(report, fam.name, figures[fam.name])
-        report["figures"] = {k: str(v) for k, v in figures.items()}
-        report["report"] = str(out_dir / "BENCHMARK.md")
-        links = {k: os.path.relpath(v, out_dir) for k, v in figures.items()}
-        json_link = os.path.relpath(json_path, out_dir) if json_path is not None else None
-        write_text(out_dir / "BENCHMARK.md", report_text(report, links, json_link))
+        write_outputs(report, Path(out), figures_dir, json_path)
     if json_path is not None:
         write_json(json_path, report)
     return report
+
+
+def run_jobs(
+    jobs: Sequence[tuple[PolicySpec, Family, float]],
+    episodes: int,
+    seed: int,
+    chunk_episodes: int,
+    run: Runner,
+    store: ChunkStore | None = None,
+) -> list[dict[str, Any]]:
+    """Every job's chunks as tasks of ``run``, then each job's entry from its chunks (in
+    episode order). Chunks ``store`` already holds are not run again; each finished one
+    is added to it."""
+    tasks = [
+        t
+        for spec, fam, lv in jobs
+        for t in job_tasks(spec, fam, lv, episodes, seed, chunk_episodes)
+    ]
+    parts: list[dict[str, Any] | None] = [store.get(t) if store else None for t in tasks]
+    todo = [i for i, p in enumerate(parts) if p is None]
+
+    def keep(k: int, part: dict[str, Any]) -> None:
+        if store is not None:
+            store.put(tasks[todo[k]], part)
+
+    done = run.map(run_chunk, [tasks[i] for i in todo], desc="benchmark", on_result=keep)
+    for i, part in zip(todo, done, strict=True):
+        parts[i] = part
+    results, k = [], 0
+    for spec, fam, lv in jobs:
+        count = len(chunks(episodes, chunk_episodes))
+        mine = [p for p in parts[k : k + count] if p is not None]
+        results.append(level_entry(spec, fam, lv, episodes, seed, mine))
+        k += count
+    return results
+
+
+def write_outputs(
+    report: dict[str, Any],
+    out_dir: Path,
+    figures_dir: str | os.PathLike[str] | None,
+    json_path: str | os.PathLike[str] | None,
+) -> None:
+    """``BENCHMARK.md`` in ``out_dir`` and one figure per family (in ``figures_dir``,
+    default ``out_dir``); records their paths in ``report``."""
+    from training.benchmark_plots import plot_family
+    from training.benchmark_report import report_text
+
+    fig_dir = Path(figures_dir) if figures_dir is not None else out_dir
+    figures = {name: fig_dir / f"benchmark_{name}.png" for name in report["families"]}
+    for name, path in figures.items():
+        plot_family(report, name, path)
+    report["figures"] = {k: str(v) for k, v in figures.items()}
+    report["report"] = str(out_dir / "BENCHMARK.md")
+    links = {k: os.path.relpath(v, out_dir) for k, v in figures.items()}
+    json_link = os.path.relpath(json_path, out_dir) if json_path is not None else None
+    write_text(out_dir / "BENCHMARK.md", report_text(report, links, json_link))
 
 
 def _one_torch_thread() -> int:
@@ -555,490 +732,6 @@ def _one_torch_thread() -> int:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     return threads
-
-
-# -- report and figures -------------------------------------------------------------------------
-
-
-def _num(value: Any, digits: int = 2) -> str:
-    if value is None:
-        return "-"
-    v = float(value)
-    if v != 0 and (abs(v) < 10**-digits or abs(v) >= 1e4):
-        return f"{v:.{digits - 1}e}"
-    return f"{v:.{digits}g}" if abs(v) < 1 else f"{v:.{digits + 1}g}"
-
-
-def _level(value: float | None) -> str:
-    return "-" if value is None else f"{value:g}"
-
-
-def _cell(entry: dict[str, Any] | None) -> str:
-    if entry is None:
-        return ""
-    if entry["status"] != "ok":
-        return "raised"
-    return f"{100 * entry['success_rate']:.0f}% / {_num(entry['min_singularity_measure_min'])}"
-
-
-def family_table(report: dict[str, Any], family: str) -> str:
-    """Policy x level of one family: success rate / min m (over episodes), as markdown."""
-    index = _index(report)
-    info = report["families"][family]
-    levels = [float(x) for x in info["levels"]]
-    head = "| policy | " + " | ".join(f"{info['parameter']} = {lv:g}" for lv in levels) + " |"
-    lines = [head, "|" + "---|" * (len(levels) + 1)]
-    for name, pol in report["policies"].items():
-        if family in pol.get("excluded_families", {}):
-            lines.append(f"| {name} | " + " | ".join("not run" for _ in levels) + " |")
-        elif any((name, family, lv) in index for lv in levels):
-            cells = [_cell(index.get((name, family, lv))) for lv in levels]
-            lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
-
-
-def _breaks_cell(report: dict[str, Any], name: str, family: str) -> str:
-    b = report["where_it_breaks"]["by_policy"][name].get(family)
-    if b is not None:
-        return f"{_level(b['below_100_level'])} / {_level(b['below_50_level'])}"
-    return "not run" if family in report["policies"][name].get("excluded_families", {}) else ""
-
-
-def breaks_table(report: dict[str, Any]) -> str:
-    """Policy x family: the first level below 100% and below 50% success, as markdown."""
-    fams = list(report["families"])
-    lines = ["| policy | " + " | ".join(fams) + " |", "|" + "---|" * (len(fams) + 1)]
-    for name in report["policies"]:
-        cells = [_breaks_cell(report, name, fam) for fam in fams]
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
-
-
-def summary_text(report: dict[str, Any]) -> str:
-    """The human summary: where each policy breaks, per family, and each policy's wall time."""
-    fams = list(report["families"])
-    width = max(len(n) for n in report["policies"])
-    cols = [max(len(f), 11) for f in fams]
-    lines = [
-        "first level below 100% / below 50% success ('-': never), per family:",
-        " " * width
-        + "  "
-        + "  ".join(f.ljust(c) for f, c in zip(fams, cols, strict=True))
-        + "  wall (s)",
-    ]
-    for name, pol in report["policies"].items():
-        cells = [_breaks_cell(report, name, f).ljust(c) for f, c in zip(fams, cols, strict=True)]
-
-        lines.append(f"{name.ljust(width)}  " + "  ".join(cells) + f"  {pol['wall_time_s']:.1f}")
-    every = report["where_it_breaks"]["every_classical_fails"]
-    lines.append(
-        "every classical policy fails some episodes in: "
-        + (", ".join(e["family"] for e in every) if every else "no family")
-    )
-    unsolved = report["where_it_breaks"]["no_success_levels"]
-    lines.append(
-        "no policy succeeds in any episode at: "
-        + (", ".join(f"{u['family']} {u['level']:g}" for u in unsolved) if unsolved else "-")
-    )
-    wins = report["agent_wins"]["wins"]
-    lines.append(
-        "a non-classical policy beats every classical one at equal or better pointing and margin: "
-        + (
-            ", ".join(f"{w['policy']} on {w['family']} {w['level']:g}" for w in wins)
-            if wins
-            else "nowhere"
-        )
-    )
-    lines.append(f"total wall time {report['wall_time_s']:.0f} s")
-    return "\n".join(lines)
-
-
-def _grouped(
-    names: list[str], by: dict[str, Any], family: str, key: str, levels: list[float]
-) -> str:
-    """``"1 (a, b), 3 (c)"``: the policies grouped by their ``key`` level, easiest first."""
-    groups: dict[float, list[str]] = {}
-    for n in names:
-        lv = by[n][family][key]
-        if lv is not None:
-            groups.setdefault(float(lv), []).append(n)
-    order = [float(x) for x in levels]
-    return ", ".join(f"{lv:g} ({', '.join(groups[lv])})" for lv in sorted(groups, key=order.index))
-
-
-def _win_text(w: dict[str, Any]) -> str:
-    settle = w.get("settling_time_s_median")
-    rival = w.get("best_classical_settling_time_s_median")
-    text = (
-        f"`{w['policy']}` on {w['family']} {w['level']:g} ({100 * w['success_rate']:.0f}% "
-        f"against at most {100 * w['best_classical_success_rate']:.0f}% for a classical policy"
-    )
-    if settle is not None:
-        text += f"; median settling time {settle:.0f} s"
-        if rival is not None:
-            text += f", `{w['best_classical']}` in {rival:.0f} s"
-    for key, what, unit in (
-        ("final_gimbal_drift_deg_median", "gimbal drift", " deg"),
-        ("gimbal_effort_rad2_per_s_mean", "effort", " rad^2/s"),
-    ):
-        span = w.get(f"classical_{key}_range")
-        if w.get(key) is not None and span is not None:
-            text += f"; {what} {_num(w[key])}{unit} against {_num(span[0])}-{_num(span[1])}{unit}"
-    return text + ")"
-
-
-def _family_clause(names: list[str], by: dict[str, Any], family: str, levels: list[float]) -> str:
-    holds = [n for n in names if by[n][family]["below_100_level"] is None]
-    if len(holds) == len(names):
-        return "100% at every level"
-    text = "below 100% first at " + _grouped(names, by, family, "below_100_level", levels)
-    below_50 = _grouped(names, by, family, "below_50_level", levels)
-    if below_50:
-        text += ", below 50% first at " + below_50
-    if holds:
-        text += ", 100% at every level: " + ", ".join(holds)
-    return text
-
-
-def _findings(report: dict[str, Any]) -> list[str]:
-    """Headline sentences of the report, from the numbers."""
-    by = report["where_it_breaks"]["by_policy"]
-    policies = report["policies"]
-    classical = [n for n, p in policies.items() if p["kind"] == "classical"]
-    families = report["families"]
-    nominal_fail = [
-        n
-        for n in policies
-        if by[n]
-        and all(b["below_100_level"] == float(families[f]["levels"][0]) for f, b in by[n].items())
-    ]
-    lines = []
-    if nominal_fail:
-        lines.append(
-            "- " + ", ".join(f"`{n}`" for n in nominal_fail) + " already fail the nominal "
-            "task (level 0) of every family; they are left out of the lines below."
-        )
-    others = [n for n, p in policies.items() if p["kind"] != "classical" and n not in nominal_fail]
-    for fam, info in families.items():
-        parts = []
-        for label, group in (("classical", classical), ("agents", others)):
-            ran = [n for n in group if fam in by[n]]
-            if ran:
-                parts.append(f"{label}: " + _family_clause(ran, by, fam, info["levels"]))
-        text = f"- **{fam}** ({info['parameter']}): " + "; ".join(parts)
-        raised = [n for n in policies if fam in by[n] and by[n][fam]["failed_levels"]]
-        if raised:
-            text += "; raised (counted as 0%): " + ", ".join(
-                f"{n} at {', '.join(f'{lv:g}' for lv in by[n][fam]['failed_levels'])}"
-                for n in raised
-            )
-        lines.append(text + ".")
-    lines.append("")
-    every = report["where_it_breaks"]["every_classical_fails"]
-    if not classical:
-        lines.append("No classical policy ran.")
-    elif every:
-        for e in every:
-            together = e["first_level_all_below_100"]
-            absent = [n for n in classical if n not in e["policies"]]
-            lines.append(
-                f"- Every classical policy fails a fraction of the episodes on **{e['family']}**"
-                + (f" (of those run on it; not run: {', '.join(absent)})" if absent else "")
-                + (
-                    f", all of them at one level first at {together:g}"
-                    if together is not None
-                    else " (at different levels, never all at one level)"
-                )
-                + "."
-            )
-    else:
-        lines.append(
-            "No family makes every classical policy fail: on each, at least one of them "
-            "succeeds in every episode of every level."
-        )
-    unsolved = report["where_it_breaks"]["no_success_levels"]
-    if unsolved:
-        lines += [
-            "",
-            "No policy succeeds in a single episode at: "
-            + ", ".join(f"{u['family']} {u['level']:g}" for u in unsolved)
-            + ".",
-        ]
-    lines.append("")
-    wins = report["agent_wins"]
-
-    others = [n for n, p in policies.items() if p["kind"] != "classical"]
-    if not others:
-        lines.append("No agent ran.")
-    elif wins["wins"]:
-        lines.append(
-            "A non-classical policy beats every classical one (higher success, median final "
-            "error no larger, min m no smaller) at: "
-            + "; ".join(_win_text(w) for w in wins["wins"])
-            + "."
-        )
-    else:
-        lines.append(
-            "No agent (or other non-classical policy) beats every classical policy on any "
-            "family level with a higher success rate at equal or better "
-            "pointing (median final error) and margin (min m)."
-        )
-    if wins["success_only"]:
-        lines.append("")
-        lines.append(
-            "Higher success than every classical policy, but worse pointing or margin than "
-            "some: "
-            + "; ".join(
-                _win_text(w)[:-1]
-                + f"; worse than {', '.join(f'`{c}`' for c in w['worse_pointing_or_margin_than'])})"
-                for w in wins["success_only"]
-            )
-            + "."
-        )
-    return lines
-
-
-def _tuned_text(family: str) -> str:
-    if family == "agile":
-        return "momentum budget 0.35 x 150 / T of capacity (at most 0.9)"
-    gains = TUNED_GAINS.get(family, {})
-    return ", ".join(f"{k} = {v:g}" for k, v in gains.items()) or "the paper's gains"
-
-
-def report_text(
-    report: dict[str, Any], figures: dict[str, str], json_link: str | None = None
-) -> str:
-    """``BENCHMARK.md``; ``figures``: family -> the PNG's path relative to the report."""
-    n, seed = report["episodes"], report["seed"]
-    when = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
-    load = report["load_average_start"][0]
-    policies = report["policies"]
-    lines = [
-        "# cmg-gym benchmark: where classical steering breaks",
-        "",
-        f"Produced by `{report['command']}` in {report['wall_time_s']:.0f} s ({when}; 1-min "
-        f"load average {load:.1f} at the start on this 2-core machine)"
-        + (f"; every number is in [`{json_link}`]({json_link})." if json_link else "."),
-        "",
-        f"{len(report['families'])} task families, each varying one difficulty from the "
-        "nominal task (level 0, the "
-        "first column). Every policy runs every level on the same held-out seeds: "
-        f"{n} episodes per level, episode i seeded {seed} + i"
-        + (" (`--quick`: the families' quick levels only)" if report["quick"] else "")
-        + ". Each cell of the tables is `success rate / min m` (the smallest singularity "
-        "measure over all episodes of the level); `raised`: the policy could not act on "
-        "that level (its message is in the JSON) and counts as 0% success. With "
-        f"{n} episodes a success rate is known to about +-{100 * np.sqrt(0.25 / n):.0f} "
-        "points (one binomial sigma at 50%).",
-        "",
-        "## Findings",
-        "",
-        *_findings(report),
-        "",
-        "## Where each policy breaks",
-        "",
-        "The first level at which the success rate drops below 100% / below 50% ('-': "
-        "never, within the levels run).",
-        "",
-        breaks_table(report),
-        "",
-        "## The families",
-        "",
-        "| family | what varies | difficulty | levels | scenario | `gsr_tuned` |",
-        "|---|---|---|---|---|---|",
-    ]
-    for name, info in report["families"].items():
-        base = ", ".join(f"{k} = {v}" for k, v in info["base_kwargs"].items())
-        lines.append(
-            f"| {name} | {info['description']} | {info['parameter']} | "
-            f"{', '.join(f'{lv:g}' for lv in info['levels'])} | `{info['scenario']}`"
-            + (f" ({base})" if base else "")
-            + f" | {_tuned_text(name)} |"
-        )
-    lines += [
-        "",
-        "## Policies",
-        "",
-        f"Classical policies act in `{CLASSICAL_ENV_ID}` (the numbers here do not depend on "
-        "the env version) and know only the nominal model; on `agile` the reference "
-        "controllers track the paper's slew re-planned (Eq. 8) for the maneuver time. No "
-        "policy is told what a task feature draws: the classical laws steer all four gimbals "
-        "even when one is stuck, except `pinv_fdi`, which detects a stuck gimbal from its "
-        "observations and steers with the other three. Each agent acts in the env it was "
-        "trained in, with the family's env kwargs on top; the agents were trained on the "
-        "nominal task, except `ppo_v1_dr_*` (domain randomization over the model, sensing, "
-        "disturbance and actuator families, `training/configs/ppo_v1_dr.yml`; never a "
-        "fault).",
-        "",
-        "| policy | kind | env | what | wall (s) |",
-        "|---|---|---|---|---|",
-    ]
-    for name, p in policies.items():
-        lines.append(
-            f"| {name} | {p['kind']} | {p['env_id']} | {p['description']} | "
-            f"{p['wall_time_s']:.1f} |"
-        )
-    excluded = [
-        f"`{name}` is not run on {fam} by default: {why}."
-        for name, p in policies.items()
-        for fam, why in p.get("excluded_families", {}).items()
-    ]
-    if excluded:
-        lines += ["", *(f"- {e}" for e in excluded)]
-    for name, info in report["families"].items():
-        what = info["description"][:1].upper() + info["description"][1:]
-        lines += ["", f"## {name}", "", f"{what}.", "", family_table(report, name)]
-        if name in figures:
-            lines += ["", f"![{name}]({figures[name]})"]
-    lines += ["", *protocol_text(report)]
-    return "\n".join(lines) + "\n"
-
-
-def protocol_text(report: dict[str, Any]) -> list[str]:
-    """The protocol section: what a new method runs to be placed on these maps."""
-    return [
-        "## Protocol",
-        "",
-        "To place a new method on these maps, run it on exactly this grid:",
-        "",
-        "- **Families and levels**: all seven families of `baselines.families.FAMILIES`, every "
-        "level of each (the table above; level 0 is the nominal task). Each level is "
-        "`family.kwargs(level)` as env keyword arguments on `family.scenario`, with the "
-        "per-episode reset options `family.options(level, episodes)` where the family has "
-        "them (`yaw_offset`).",
-        f"- **Seeds**: {DEFAULT_EPISODES} episodes per level, episode i reset with seed "
-        f"{DEFAULT_SEED} + i (held out: trainings use small seeds), through "
-        "`baselines.evaluation.evaluate` (the batched env; sub-env i seeded so is the single "
-        "env seeded so).",
-        "- **Success**: at the end of the episode (the horizon: 200 s, or T + 50 s on "
-        "`agile`) the true pointing error is at most 1 deg and the true body rate at most "
-        '1e-3 rad/s (`info["is_success"]`; under `sensing` the truth, not the measurement). '
-        "An agent's own training tolerances are not used.",
-        "- **Metrics** per level: success rate; final pointing error (deg), median and 95th "
-        "percentile over episodes; min m, the smallest normalized singularity measure "
-        "`det(Cn Cn^T)` over each episode (initial state included), its minimum and median "
-        "over episodes; gimbal drift, `|wrap(sigma_end - sigma_0)|` (2-norm over the four "
-        "gimbals, deg), median; effort, `sum |sigma_dot|^2 dt` of the applied rates "
-        "(rad^2/s), mean; and the wall time. A method that raises on a level scores 0% there.",
-        "- **Command**: a trained agent in the safe format (an agent directory with "
-        "`agent.json`, e.g. from `cmg-gym train`): `cmg-gym benchmark --policy PATH` (it acts "
-        "in the env id and env kwargs it records, the family's kwargs on top; "
-        "`CMGSteering-v0` agents included). Any other controller: a Python object with "
-        "SB3's `predict(observation, state=None, episode_start=None, deterministic=True)`, "
-        'through `training.benchmark.benchmark(policies=[PolicySpec(name, "custom", '
-        "env_id, build)])` with `build(family, level, config) -> policy` (`config`: the "
-        "env's config, nominal model).",
-        "",
-        "Report the JSON's `results` entries (one per policy, family and level) beside ours.",
-    ]
-
-
-def seed_groups(names: Sequence[str], kinds: dict[str, str]) -> dict[str, list[str]]:
-    """Plot lines: each classical policy alone, agents grouped by the agent they are a
-    seed of (:func:`training.stats.seed_base`: ``ppo_v1_s0``, ``ppo_v1_s1`` -> ``ppo_v1``;
-    ``sac`` and ``sac_s1`` -> ``sac``), in first-seen order."""
-    groups: dict[str, list[str]] = {}
-    for name in names:
-        key = name if kinds[name] == "classical" else seed_base(name) or name
-        groups.setdefault(key, []).append(name)
-    return groups
-
-
-def plot_family(report: dict[str, Any], family: str, path: str | os.PathLike[str]) -> Path:
-    """``benchmark_<family>.png``: success rate and min m against the difficulty, two
-    stacked panels; one line per classical policy and one per agent config (the median
-    over its training seeds, shaded between the seeds' lowest and highest)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    index = _index(report)
-    info = report["families"][family]
-    levels = np.array([float(x) for x in info["levels"]])
-    names = [n for n in report["policies"] if any((n, family, lv) in index for lv in levels)]
-    kinds = {n: report["policies"][n]["kind"] for n in names}
-    groups = seed_groups(names, kinds)
-    fig, axes = plt.subplots(2, 1, figsize=(10, 7.5), sharex=True)
-    colors = plt.get_cmap("tab20").colors
-    # Lines that coincide (many policies at 100%) are offset by up to +-2 points to stay visible.
-    offsets = np.linspace(-2.0, 2.0, len(groups)) if len(groups) > 1 else np.zeros(1)
-    for k, (label, members) in enumerate(groups.items()):
-        entries = [[index.get((m, family, lv)) for lv in levels] for m in members]
-        ok = np.array([[e is not None and e["status"] == "ok" for e in row] for row in entries])
-        success = np.array([[100 * _success(e) for e in row] for row in entries])
-        measure = np.array(
-            [
-                [
-                    e["min_singularity_measure_min"] if o else np.nan
-                    for e, o in zip(row, oks, strict=True)
-                ]
-                for row, oks in zip(entries, ok, strict=True)
-            ]
-        )
-        agent = kinds[members[0]] != "classical"
-        color = colors[(2 * k) % 20 + (k // 10) % 2]
-        style = {"color": color, "ls": "--" if agent else "-", "marker": "s" if agent else "o",
-                 "ms": 4, "lw": 1.4}  # fmt: skip
-        if len(members) > 1:
-            label += f" ({len(members)} seeds)"
-            for ax, values in ((axes[0], success + offsets[k]), (axes[1], measure)):
-                with warnings.catch_warnings():  # all-NaN columns: every seed raised there
-                    warnings.simplefilter("ignore", RuntimeWarning)
-                    low, high = np.nanmin(values, axis=0), np.nanmax(values, axis=0)
-                ax.fill_between(levels, low, high, color=color, alpha=0.12, lw=0)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            axes[0].plot(levels, np.median(success, axis=0) + offsets[k], label=label, **style)
-            axes[1].plot(levels, np.nanmedian(measure, axis=0), **style)
-        raised = ~ok.all(axis=0)
-        if raised.any():
-            axes[0].plot(levels[raised], np.median(success, axis=0)[raised] + offsets[k], "x",
-                         color=color, ms=9, mew=2)  # fmt: skip
-    axes[0].set_ylabel("success rate (%)\n(lines offset by up to +-2 points)")
-    axes[0].set_ylim(-5, 105)
-    raised = any(
-        index[(n, family, lv)]["status"] != "ok"
-        for n in names
-        for lv in levels
-        if (n, family, lv) in index
-    )
-    axes[0].set_title(
-        f"{family}: {report['episodes']} episodes per level, seeds {report['seed']} + i"
-        + (" (x: the policy raised, counted as 0%)" if raised else ""),
-        fontsize=10,
-    )
-    axes[1].axhline(
-        MIN_MEASURE_TARGET, color="k", lw=0.8, ls=":", label=f"m = {MIN_MEASURE_TARGET:g}"
-    )
-    axes[1].set_ylabel("min m over episodes")
-    axes[1].set_ylim(bottom=0)
-    axes[1].set_xlabel(
-        info["parameter"] + (" (harder to the right)" if levels[-1] < levels[0] else "")
-    )
-    positive = levels[levels > 0]
-    if positive.size and positive.max() / positive.min() >= 20:
-        # Levels spanning decades (disturbance torques): linear near 0, logarithmic above.
-        axes[1].set_xscale("symlog", linthresh=float(positive.min()))
-        axes[1].set_xlim(levels.min() - 0.2 * positive.min(), 1.15 * levels.max())
-
-    axes[1].set_xticks(levels, [f"{lv:g}" for lv in levels])
-    if levels[-1] < levels[0]:
-        axes[1].invert_xaxis()
-    for ax in axes:
-        ax.grid(True, alpha=0.3)
-    axes[0].legend(
-        fontsize=8,
-        loc="center left",
-        bbox_to_anchor=(1.01, 0.5),
-        title="solid: classical\ndashed: agents (median\nover seeds, band: range)",
-        title_fontsize=8,
-    )
-    axes[1].legend(fontsize=8, loc="upper right")
-    fig.tight_layout()
-    target = atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
-    plt.close(fig)
-    return target
 
 
 # -- the command ---------------------------------------------------------------------------------
@@ -1082,10 +775,19 @@ def register(subparsers: Any) -> None:
     p.add_argument("--figures-dir", default=None, help="where the PNGs go (default --out)")
     p.add_argument("--json", default=None, metavar="PATH", help="write every number here")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_ray_argument(p, "the episode chunks of every job")
+    add_chunk_argument(p)
+    p.add_argument(
+        "--resume", action="store_true",
+        help="continue an interrupted run of the same settings: run only the chunks "
+        "missing from <out>/chunks/",
+    )  # fmt: skip
     p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
+    from training.benchmark_report import summary_text
+
     report = benchmark(
         families=args.family,
         policies=args.policy,
@@ -1097,6 +799,9 @@ def _run(args: argparse.Namespace) -> int:
         figures_dir=args.figures_dir,
         json_path=args.json,
         progress=not args.no_progress,
+        ray=args.ray,
+        chunk_episodes=args.chunk_episodes,
+        resume=args.resume,
     )
     print(summary_text(report))
     print(f"report: {report['report']}")
