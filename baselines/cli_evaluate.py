@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import functools
 import inspect
 import math
 from importlib.metadata import entry_points
@@ -28,6 +29,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from baselines.campaign import add_chunk_argument, check_chunk_episodes, evaluate_campaign
+from baselines.cluster import add_ray_argument, runner
 from baselines.evaluation import ENV_KWARGS, EvaluationResult, evaluate, yaw_offset_options
 from baselines.policies import POLICY_NAMES, make_policy
 from baselines.policy import Policy
@@ -181,6 +184,10 @@ def _env_config(env_id: str, scenario: str, env_kwargs: dict[str, Any]) -> Any:
         env.close()
 
 
+def _load_for_chunk(spec: str, config: SlewConfig, options: dict[str, Any]) -> Policy:
+    return load_policy(spec, config, **options)[0]
+
+
 def run(args: argparse.Namespace) -> int:
     """The ``evaluate`` subcommand."""
     from cmg_gym.io import write_json
@@ -208,24 +215,40 @@ def run(args: argparse.Namespace) -> int:
                 f"--episodes {episodes} disagrees with {len(options)} --yaw-offsets-deg values"
             )
         episodes = len(options)
-    policy, label = load_policy(
-        args.policy,
-        config,
-        env_id=env_id,
-        trust=args.trust,
-        allow_env_mismatch=args.allow_env_mismatch,
-    )
-    result = evaluate(
-        policy,
-        scenario,
-        episodes if episodes is not None else 10,
-        args.seed,
-        env_kwargs=env_kwargs,
-        progress=not args.no_progress,
-        options=options,
-        policy_name=label,
-        env_id=env_id,
-    )
+    loading = {
+        "env_id": env_id,
+        "trust": args.trust,
+        "allow_env_mismatch": args.allow_env_mismatch,
+    }
+    policy, label = load_policy(args.policy, config, **loading)
+    episodes = episodes if episodes is not None else 10
+    if args.ray is None and episodes <= check_chunk_episodes(args.chunk_episodes):
+        result = evaluate(
+            policy,
+            scenario,
+            episodes,
+            args.seed,
+            env_kwargs=env_kwargs,
+            progress=not args.no_progress,
+            options=options,
+            policy_name=label,
+            env_id=env_id,
+        )
+    else:
+        # Each chunk loads its own copy where it runs (the policy above checked the spec).
+        with runner(args.ray, progress=not args.no_progress) as run:
+            result = evaluate_campaign(
+                functools.partial(_load_for_chunk, args.policy, config, loading),
+                scenario,
+                episodes,
+                args.seed,
+                chunk_episodes=args.chunk_episodes,
+                runner=run,
+                env_kwargs=env_kwargs,
+                options=options,
+                policy_name=label,
+                env_id=env_id,
+            )
     print(summary(result))
     if args.json:
         print(f"wrote {write_json(args.json, result.to_dict())}")
@@ -285,4 +308,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--json", default=None, metavar="PATH", help="also write the numbers as JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_ray_argument(p, "the episode chunks")
+    add_chunk_argument(p)
     p.set_defaults(func=run)

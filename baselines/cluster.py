@@ -151,9 +151,10 @@ def runner(
     if mod.is_initialized():
         yield RayRunner(num_cpus, progress)
         return
-    address = None if ray is True else ray.strip()
+    # "local": a new instance even where `ray start` runs one (ray.init() would join it).
+    address = "local" if ray is True else ray.strip()
     # A local instance without the dashboard: it needs ray[default], which the extra skips.
-    local = {"include_dashboard": False} if address is None else {}
+    local = {"include_dashboard": False} if address == "local" else {}
     try:
         mod.init(address=address, logging_level=logging.WARNING, **local)
     except (ConnectionError, RuntimeError) as exc:
