@@ -1,0 +1,124 @@
+"""Campaigns in episode chunks (baselines.campaign), in one process: the chunking,
+what it changes (an agent's last bits) and what not, resuming a benchmark, and the
+commands without Ray installed."""
+
+from __future__ import annotations
+
+import functools
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from baselines.campaign import chunks, evaluate_campaign
+from baselines.evaluation import evaluate, yaw_offset_options
+from baselines.policies import make_policy
+from cmg_gym.cli import main
+from cmg_gym.config import SlewConfigV1, make_config
+from training.agents import load_policy, shipped_agents
+from training.benchmark import benchmark
+
+AGENT = next(p for p in shipped_agents() if p.name == "ppo_v1_s0")
+CONFIG = make_config(SlewConfigV1, {"scenario": "paper"})
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    # As cmg-gym benchmark does: two torch threads on 7 observations only fight for the cores.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_chunks_cover_the_episodes_in_order():
+    assert chunks(8, 3) == [(0, 3), (3, 6), (6, 8)]
+    assert chunks(8, 8) == chunks(8, 100) == [(0, 8)]
+    assert chunks(1, 1) == [(0, 1)]
+    with pytest.raises(ValueError, match="chunk_episodes: must be an integer >= 1, got 0"):
+        chunks(8, 0)
+
+
+def _run(make, episodes, chunk, options=None):
+    return evaluate_campaign(
+        make, "paper", episodes, 5, chunk_episodes=chunk, env_id="CMGSlew-v1",
+        options=options, policy_name="p",
+    )  # fmt: skip
+
+
+def test_one_chunk_is_a_plain_evaluate_and_chunks_are_evaluates_of_their_slices():
+    options = yaw_offset_options([0.1, -0.2, 0.3, -0.4, 0.5, -0.6, 0.7])
+    agent = functools.partial(load_policy, AGENT, CONFIG)
+    plain = evaluate(
+        agent(), "paper", 7, 5, options=options, progress=False, policy_name="p",
+        env_id="CMGSlew-v1",
+    )  # fmt: skip
+    assert _run(agent, 7, 7, options).to_dict() == plain.to_dict()
+    # Each chunk is the evaluate of its episodes: seeds 5 + i, its slice of the options.
+    chunked = _run(agent, 7, 3, options)
+    parts = [
+        evaluate(agent(), "paper", b - a, 5 + a, options=options[a:b], progress=False,
+                 env_id="CMGSlew-v1").episodes
+        for a, b in chunks(7, 3)
+    ]  # fmt: skip
+    assert chunked.episodes == [e for p in parts for e in p]
+    assert [e["seed"] for e in chunked.episodes] == list(range(5, 12))
+    # A network's actions depend on the batch in their last bits, so the chunk size is
+    # part of what defines an agent's numbers ...
+    # (here even in an outcome: one of these 7 episodes succeeds in one batching only).
+    assert chunked.episodes != plain.episodes
+    # ... while a classical policy acts on each episode alone: any chunking, same bits.
+    gsr = functools.partial(make_policy, "gsr", CONFIG)
+    assert _run(gsr, 7, 2, options).to_dict() == _run(gsr, 7, 7, options).to_dict()
+
+
+def test_an_interrupted_benchmark_resumes_from_its_chunks(tmp_path):
+    grid = dict(classical=("gsr",), agents=False, quick=True, episodes=5, chunk_episodes=2,
+                progress=False, command="t")  # fmt: skip
+    full = benchmark(["sensing"], out=tmp_path, **grid)
+    store = tmp_path / "chunks" / "gsr"
+    assert sorted(f.name for f in store.glob("*.json")) == sorted(
+        f"sensing_{lv}_{a}-{b}.json" for lv in ("0", "0.75") for a, b in chunks(5, 2)
+    )
+    # "Interrupt": one chunk lost; another kept but marked, to see that it is reused.
+    lost, marked = store / "sensing_0_2-4.json", store / "sensing_0_0-2.json"
+    lost.unlink()
+    kept = json.loads(marked.read_text())
+    kept["episodes"][0]["final_error_deg"] = 123.0
+    marked.write_text(json.dumps(kept))
+    resumed = benchmark(["sensing"], out=tmp_path, resume=True, **grid)
+    assert lost.is_file()  # recomputed and stored again
+    first = resumed["results"][0]
+    assert first["aggregate"]["final_error_deg_max"] == 123.0  # read back, not rerun
+    keys = ("success_rate", "min_singularity_measure_min", "episode_success")
+    assert [[r[k] for k in keys] for r in resumed["results"]] == [
+        [r[k] for k in keys] for r in full["results"]
+    ]
+    with pytest.raises(ValueError, match="--resume: .* other settings \\(episodes\\)"):
+        benchmark(["sensing"], out=tmp_path, resume=True, **{**grid, "episodes": 6})
+    # Without --resume, a run starts afresh.
+    again = benchmark(["sensing"], out=tmp_path, **grid)
+    assert again["results"][0]["aggregate"] == full["results"][0]["aggregate"]
+
+
+def test_without_ray_the_commands_run_and_ray_asks_for_the_extra(monkeypatch, tmp_path, capsys):
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
+    argv = ["evaluate", "--policy", "gsr", "--episodes", "2", "--no-progress"]
+    assert main(argv) == 0
+    assert main([*argv, "--ray"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["cmg-gym: --ray: Ray is not installed; pip install 'cmg-gym[cluster]'"]
+    with pytest.raises(ValueError, match=r"cmg-gym\[cluster\]"):
+        benchmark(["sensing"], classical=("gsr",), agents=False, quick=True, episodes=1,
+                  out=None, progress=False, ray=True)  # fmt: skip
+
+
+def test_baselines_import_neither_ray_nor_training():
+    code = (
+        "import sys, baselines.cli_evaluate, baselines.campaign, baselines.cluster; "
+        "print(sorted(m for m in ('ray', 'training', 'torch') if m in sys.modules))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "[]"
