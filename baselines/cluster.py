@@ -135,17 +135,26 @@ class RayRunner:
 def runner(
     ray: RayTarget = None, *, progress: bool = True, num_cpus: float = 1
 ) -> Iterator[Runner]:
-    """A :class:`LocalRunner`, or a :class:`RayRunner` connected to ``ray`` for the block.
+    """A :class:`LocalRunner` for ``ray`` ``None``/``False``, else :func:`ray_runner`."""
+    if ray is None or ray is False:
+        yield LocalRunner(progress)
+        return
+    with ray_runner(ray, progress=progress, num_cpus=num_cpus) as run:
+        yield run
+
+
+@contextlib.contextmanager
+def ray_runner(
+    ray: bool | str = True, *, progress: bool = True, num_cpus: float = 1
+) -> Iterator[RayRunner]:
+    """A :class:`RayRunner` connected to ``ray`` for the block.
 
     ``ray=True`` starts a local Ray instance (with all this machine's CPUs) and stops it
     at the end; an address connects to that running cluster (``ray start --head`` on its
     head node) and disconnects at the end. When this process is already connected
     (``ray.init`` was called), that connection is used and left open.
     """
-    if ray is None or ray is False:
-        yield LocalRunner(progress)
-        return
-    if not isinstance(ray, (bool, str)) or (isinstance(ray, str) and not ray.strip()):
+    if ray is not True and (not isinstance(ray, str) or not ray.strip()):
         raise ValueError(f"--ray: expected nothing or a cluster address, got {ray!r}")
     mod = require_ray()
     if mod.is_initialized():

@@ -14,12 +14,16 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
+from stable_baselines3.common.callbacks import BaseCallback
 
 from baselines.families import classical_policy
 from cmg_gym.cli import main
 from cmg_gym.io import jsonable
 from training.agents import shipped_agents
 from training.benchmark import PolicySpec, benchmark
+from training.cluster import seed_run_dirs, train_seeds
+from training.train import latest_checkpoint
 
 TWO = ("sensing", "yaw_offset")
 # 8 episodes in chunks of 3, 3 and 2: an agent's numbers depend on the chunking, so this
@@ -136,3 +140,59 @@ def test_evaluate_on_ray_gives_the_numbers_of_one_process(ray_local, tmp_path):
     here, there = (json.loads((tmp_path / f"{n}.json").read_text()) for n in ("local", "ray"))
     assert len(here["episodes"]) == 7 and [e["seed"] for e in here["episodes"]] == list(range(7))
     assert there == here
+
+
+TINY_PPO = {
+    "n_timesteps": 1024,
+    "policy": "MlpPolicy",
+    "n_envs": 2,
+    "n_steps": 64,
+    "batch_size": 64,
+    "n_epochs": 1,
+    "policy_kwargs": "dict(net_arch=dict(pi=[8], vf=[8]))",
+    "env_kwargs": {"scenario": "paper_yaw_offset", "horizon": 10.0},
+}
+
+
+class KillOnceAfterCheckpoint(BaseCallback):
+    """Kills its own worker (SIGKILL) once, the first time the run has a checkpoint."""
+
+    def __init__(self, marker: str, run_dir: str) -> None:
+        super().__init__()
+        self.marker, self.run_dir = Path(marker), Path(run_dir)
+
+    def _on_step(self) -> bool:
+        if latest_checkpoint(self.run_dir) is not None and not self.marker.exists():
+            self.marker.touch()
+            os.kill(os.getpid(), signal.SIGKILL)
+        return True
+
+
+def test_training_seeds_on_ray_one_run_each_and_a_killed_run_resumes(ray_local, tmp_path):
+    config = tmp_path / "tiny.yml"
+    config.write_text(yaml.safe_dump({"CMGSlew-v0": TINY_PPO}))
+    argv = ["train", "--algo", "ppo", "--config", str(config), "--eval-episodes", "2",
+            "--checkpoint-every", "256", "--no-progress"]  # fmt: skip
+    assert main([*argv, "--seeds", "0,1", "--ray", "--out", str(tmp_path / "ray")]) == 0
+    assert main([*argv, "--seed", "1", "--out", str(tmp_path / "one")]) == 0
+    for seed in (0, 1):
+        run = json.loads((tmp_path / "ray" / f"seed_{seed}" / "run.json").read_text())
+        assert run["seed"] == seed and len(run["commands"]) == 1
+        assert f"--seed {seed} --out {tmp_path / 'ray' / f'seed_{seed}'}" in run["commands"][0]
+    # A run on a Ray worker is the run of `cmg-gym train --seed 1` in this process.
+    ray_s1, one = (
+        json.loads((tmp_path / d / "summary.json").read_text()) for d in ("ray/seed_1", "one")
+    )
+    assert ray_s1["final_eval_mean_return"] == one["final_eval_mean_return"]
+    # A worker killed mid-run: Ray runs the task again, which resumes from the checkpoint.
+    dirs = seed_run_dirs("ppo", [3], tmp_path / "killed", None)
+    kill = KillOnceAfterCheckpoint(str(tmp_path / "killed.mark"), str(dirs[3]))
+    (summary,) = train_seeds(
+        "ppo", dirs, ray=True, config=str(config), eval_episodes=2, checkpoint_every=256,
+        callbacks=[kill],
+    )  # fmt: skip
+    assert (tmp_path / "killed.mark").exists()
+    assert summary["timesteps"] >= TINY_PPO["n_timesteps"]
+    assert len(json.loads((dirs[3] / "run.json").read_text())["commands"]) == 2  # resumed once
+    with pytest.raises(ValueError, match="already holds a run; use --resume"):
+        train_seeds("ppo", dirs, ray=True, config=str(config))

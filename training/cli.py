@@ -7,6 +7,7 @@ import shlex
 import sys
 from typing import Any
 
+from baselines.cluster import add_ray_argument
 from cmg_gym.io import write_json
 
 ALGO_NAMES = ("ppo", "sac", "td3")
@@ -32,6 +33,13 @@ def register_train(subparsers: Any) -> None:
     )
     p.add_argument("--timesteps", type=int, default=None, help="override n_timesteps")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--seeds",
+        default=None,
+        metavar="S0,S1,...",
+        help="one run per seed (instead of --seed), each in <out>/seed_<s> (default "
+        "runs/<algo>-s<seed>-<time>); one after the other, or as Ray tasks with --ray",
+    )
     p.add_argument("--n-envs", type=int, default=None, help="override n_envs")
     p.add_argument("--out", default=None, help="run directory (default runs/<algo>-s<seed>-<time>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
@@ -56,45 +64,85 @@ def register_train(subparsers: Any) -> None:
     p.add_argument("--max-minutes", type=float, default=None, help="stop after this wall time")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", default=None, metavar="PATH", help="also write the summary here")
+    add_ray_argument(p, "one run per seed (of --seeds)")
     p.set_defaults(func=_run_train)
 
 
 def _run_train(args: argparse.Namespace) -> int:
-    from training.train import train
-
     if args.eval_episodes < 1:
         raise ValueError(f"--eval-episodes: must be >= 1, got {args.eval_episodes}")
-    summary = train(
+    kwargs = {
+        "config": args.config,
+        "timesteps": args.timesteps,
+        "n_envs": args.n_envs,
+        "resume": args.resume,
+        "residual": args.residual,
+        "init_from": args.init_from,
+        "vec_env": args.vec_env,
+        "eval_episodes": args.eval_episodes,
+        "eval_every": args.eval_every,
+        "checkpoint_every": args.checkpoint_every,
+        "max_minutes": args.max_minutes,
+        "progress": not args.no_progress,
+    }
+    if args.seeds is None and args.ray is None:
+        from training.train import train
+
+        summary = train(
+            args.algo,
+            seed=args.seed,
+            out=args.out,
+            command=shlex.join(["cmg-gym", *sys.argv[1:]]),
+            **kwargs,
+        )
+        print(_train_line(summary))
+        if args.json:
+            write_json(args.json, summary)
+        return 0
+    from training.cluster import parse_seeds, seed_run_dirs, train_seeds
+
+    seeds = parse_seeds(args.seeds) if args.seeds is not None else [args.seed]
+    dirs = seed_run_dirs(args.algo, seeds, args.out, args.residual)
+    summaries = train_seeds(
         args.algo,
-        config=args.config,
-        timesteps=args.timesteps,
-        seed=args.seed,
-        n_envs=args.n_envs,
-        out=args.out,
-        resume=args.resume,
-        residual=args.residual,
-        init_from=args.init_from,
-        vec_env=args.vec_env,
-        eval_episodes=args.eval_episodes,
-        eval_every=args.eval_every,
-        checkpoint_every=args.checkpoint_every,
-        max_minutes=args.max_minutes,
-        progress=not args.no_progress,
-        command=shlex.join(["cmg-gym", *sys.argv[1:]]),
+        dirs,
+        ray=args.ray,
+        commands={s: _seed_command(args, s, dirs[s]) for s in seeds},
+        **kwargs,
     )
+    for seed, summary in zip(seeds, summaries, strict=True):
+        print(f"seed {seed} ({dirs[seed]}): {_train_line(summary)}")
+    if args.json:
+        write_json(args.json, {"runs": summaries})
+    return 0
+
+
+def _seed_command(args: argparse.Namespace, seed: int, run_dir: Any) -> str:
+    """The single-run command of one seed of ``--seeds``, as its run records it."""
+    argv = ["cmg-gym", "train", "--algo", args.algo, "--seed", str(seed), "--out", str(run_dir)]
+    for flag, value in (
+        ("--config", args.config), ("--timesteps", args.timesteps), ("--n-envs", args.n_envs),
+        ("--residual", args.residual), ("--init-from", args.init_from),
+        ("--eval-every", args.eval_every), ("--checkpoint-every", args.checkpoint_every),
+        ("--max-minutes", args.max_minutes),
+    ):  # fmt: skip
+        if value is not None:
+            argv += [flag, str(value)]
+    argv += ["--vec-env", args.vec_env, "--eval-episodes", str(args.eval_episodes)]
+    return shlex.join(argv + (["--resume"] if args.resume else []))
+
+
+def _train_line(summary: dict[str, Any]) -> str:
     name = summary["algo"].upper() + (
         f" + residual on {summary['residual']}" if summary["residual"] else ""
     )
-    print(
+    return (
         f"{name}: {summary['timesteps']} steps in {summary['wall_time_s']:.0f} s; "
         f"eval success {100 * summary['final_eval_success_rate']:.0f}% "
         f"(return {summary['final_eval_mean_return']:.1f}); paper slew: final error "
         f"{summary['paper_final_error_deg']:.3f} deg, rate {summary['paper_final_rate_deg_per_s']:.4f} "
         f"deg/s, min m {summary['paper_min_singularity_measure']:.3f}"
     )
-    if args.json:
-        write_json(args.json, summary)
-    return 0
 
 
 def register_compare(subparsers: Any) -> None:
