@@ -20,6 +20,7 @@ from training.tune import (
     trial_hyperparams,
     trial_report_callback,
     tune,
+    tune_on_ray,
 )
 
 ENV_ID = "CMGSlew-v0"
@@ -239,3 +240,27 @@ def test_bad_arguments_give_clear_errors(files, tmp_path):
     (tmp_path / "s" / "trial_0").mkdir(parents=True)
     with pytest.raises(ValueError, match="holds trial directories"):
         tune("ppo", trials=1, **kwargs)
+
+
+def test_search_workers_on_ray_share_one_study(ray_local, files, tmp_path):
+    out = tmp_path / "ray"
+    argv = ["tune", "--algo", "ppo", "--config", str(files["config"]), "--space",
+            str(files["space"]), "--trials", "3", "--timesteps", "1024", "--eval-every", "512",
+            "--eval-episodes", "2", "--out", str(out), "--sampler", "random", "--pruner",
+            "none", "--ray", "--workers", "2", "--json", str(tmp_path / "s.json")]  # fmt: skip
+    assert main(argv) == 0
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["workers"] == 2
+    trials = _load(out).trials
+    done = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
+    # 3 finished trials, and at most one more that the other worker had begun.
+    assert summary["trials_by_state"]["complete"] == len(done) and 3 <= len(done) <= 4
+    assert sorted(int(p.name.split("_")[1]) for p in out.glob("trial_*")) == [
+        t.number for t in trials
+    ]
+    # The two workers ran trials at the same time.
+    spans = sorted((t.datetime_start, t.datetime_complete) for t in done)
+    assert any(later[0] < earlier[1] for earlier, later in zip(spans, spans[1:], strict=False))
+    assert summary["best_value"] == max(t.value for t in done)
+    with pytest.raises(ValueError, match="an SQLite file is one machine's"):
+        tune_on_ray("ppo", "auto", 2, config=files["config"], trials=1)

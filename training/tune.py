@@ -38,7 +38,7 @@ Several machines share one study through a database server they all reach (an SQ
 file is for one machine: network file systems do not lock it reliably). Each machine runs
 the same command::
 
-    pip install psycopg2-binary     # the PostgreSQL driver, on every machine
+    pip install 'cmg-gym[cluster]'  # the PostgreSQL driver (psycopg 3), on every machine
     export CMG_TUNE_DB=postgresql://USER:PASSWORD@DB_HOST:5432/cmg_tune
     cmg-gym tune --algo sac --config training/configs/sac.yml --trials 64 \\
         --timesteps 200000 --seeds 2 --storage "$CMG_TUNE_DB" --study-name sac-v0 \\
@@ -78,6 +78,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from baselines.cluster import add_ray_argument
 from cmg_gym.io import jsonable, write_json, write_text
 
 ALGO_NAMES = ("ppo", "sac", "td3")
@@ -290,17 +291,21 @@ def _hide_password(url: str) -> str:
         return url
 
 
-def open_storage(url: str) -> Any:
-    """Optuna's database storage at ``url`` (heartbeats on, killed trials retried once);
-    ``ValueError`` if it cannot be opened (bad URL, missing driver, unreachable server)."""
+def open_storage(
+    url: str, heartbeat_s: int = HEARTBEAT_S, grace_period_s: int = GRACE_PERIOD_S
+) -> Any:
+    """Optuna's database storage at ``url``: a running trial records a heartbeat every
+    ``heartbeat_s``, and one whose heartbeat is ``grace_period_s`` old (its worker was
+    killed) is failed and queued once more with the same hyperparameters. ``ValueError``
+    if it cannot be opened (bad URL, missing driver, unreachable server)."""
     import optuna
     from sqlalchemy.exc import SQLAlchemyError
 
     try:
         return optuna.storages.RDBStorage(
             url,
-            heartbeat_interval=HEARTBEAT_S,
-            grace_period=GRACE_PERIOD_S,
+            heartbeat_interval=heartbeat_s,
+            grace_period=grace_period_s,
             heartbeat_stale_trial_callback=optuna.storages.RetryHeartbeatStaleTrialCallback(
                 max_retry=1
             ),
@@ -308,7 +313,7 @@ def open_storage(url: str) -> Any:
     except (SQLAlchemyError, ImportError, ValueError) as exc:
         reason = (str(exc).strip().splitlines() or [""])[0]
         hint = (
-            " (install the database's driver, e.g. pip install psycopg2-binary for postgresql)"
+            " (install the database's driver, e.g. pip install 'cmg-gym[cluster]' (psycopg) for postgresql)"
             if isinstance(exc, ImportError)
             else ""
         )
@@ -458,6 +463,8 @@ def open_study(
     pruner: str = "median",
     timesteps: int = 1,
     sampler_seed: int | None = None,
+    heartbeat_s: int = HEARTBEAT_S,
+    grace_period_s: int = GRACE_PERIOD_S,
 ) -> Any:
     """Create the study ``name`` in ``storage``, or load it if it exists (maximized).
 
@@ -465,7 +472,7 @@ def open_study(
     resumed study seeded afresh would draw the same points again."""
     import optuna
 
-    db = open_storage(storage)
+    db = open_storage(storage, heartbeat_s, grace_period_s)
     study = optuna.create_study(
         storage=db, study_name=name, direction="maximize", load_if_exists=True
     )
@@ -504,7 +511,10 @@ def tune(
     eval_episodes: int = 16,
     eval_every: int | None = None,
     sampler_seed: int | None = None,
+    heartbeat_s: int = HEARTBEAT_S,
+    grace_period_s: int = GRACE_PERIOD_S,
     log: Callable[[str], None] = print,
+    run: bool = True,
 ) -> dict[str, Any]:
     """Run (or continue) a search until the study has ``trials`` trials; returns the
     summary (see :func:`format_summary`) and writes ``<out>/best.yml``.
@@ -513,7 +523,9 @@ def tune(
     the search space file (default ``training/configs/tune_<algo>.yml``); ``timesteps``
     per run (default the config's ``n_timesteps``); ``storage``: a database URL (default
     ``sqlite:///<out>/study.db``); ``max_minutes``: no trial starts after this much wall
-    time (the one running finishes); ``log`` gets one line per finished trial. Other
+    time (the one running finishes); ``log`` gets one line per finished trial;
+    ``heartbeat_s``, ``grace_period_s``: see :func:`open_storage`; ``run=False``: check
+    the arguments, open (or create) the study and summarize it, running no trial. Other
     arguments: see the module docstring and ``cmg-gym tune --help``.
     """
     import optuna
@@ -532,6 +544,12 @@ def tune(
         eval_every = _check_int("eval_every", eval_every, 1)
     if sampler_seed is not None:
         sampler_seed = _check_int("sampler_seed", sampler_seed, 0)
+    heartbeat_s = _check_int("heartbeat_s", heartbeat_s, 1)
+    grace_period_s = _check_int("grace_period_s", grace_period_s, 1)
+    if grace_period_s <= heartbeat_s:
+        raise ValueError(
+            f"grace_period_s: must exceed heartbeat_s ({heartbeat_s}), got {grace_period_s}"
+        )
     _choice("sampler", sampler, SAMPLERS)
     _choice("pruner", pruner, PRUNERS)
     _choice("metric", metric, tuple(METRICS))
@@ -583,7 +601,9 @@ def tune(
         with warnings.catch_warnings():
             # Heartbeats and their stale-trial check are marked experimental (since Optuna 2.8).
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-            study = open_study(storage, name, sampler, pruner, steps, sampler_seed)
+            study = open_study(
+                storage, name, sampler, pruner, steps, sampler_seed, heartbeat_s, grace_period_s
+            )
             _settings_check(study, settings, shown)
             if not study.get_trials(deepcopy=False) and any(out_dir.glob("trial_*")):
                 raise ValueError(
@@ -594,7 +614,7 @@ def tune(
             start = time.monotonic()
             deadline = None if max_minutes is None else start + 60.0 * max_minutes
             finished = (TrialState.COMPLETE, TrialState.PRUNED)
-            while True:
+            while run:
                 optuna.storages.fail_stale_trials(study)
                 if len(study.get_trials(deepcopy=False, states=finished)) >= trials:
                     break
@@ -751,32 +771,87 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--eval-episodes", type=int, default=16)
     p.add_argument("--eval-every", type=int, default=None, help="env steps between evaluations")
+    p.add_argument(
+        "--heartbeat-s", type=int, default=HEARTBEAT_S,
+        help=f"a running trial's heartbeat interval (default {HEARTBEAT_S})",
+    )  # fmt: skip
+    p.add_argument(
+        "--grace-period-s", type=int, default=GRACE_PERIOD_S,
+        help=f"a trial whose heartbeat is this old is failed and run again (default "
+        f"{GRACE_PERIOD_S})",
+    )  # fmt: skip
     p.add_argument("--json", default=None, metavar="PATH", help="also write the summary here")
+    add_ray_argument(p, "--workers search workers against the study's database")
+    p.add_argument(
+        "--workers", type=int, default=None,
+        help="search workers with --ray (default: one per CPU of the cluster)",
+    )  # fmt: skip
     p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
-    summary = tune(
-        args.algo,
-        config=args.config,
-        trials=args.trials,
-        timesteps=args.timesteps,
-        storage=args.storage,
-        study_name=args.study_name,
-        seeds=args.seeds,
-        seed=args.seed,
-        max_minutes=args.max_minutes,
-        out=args.out,
-        sampler=args.sampler,
-        pruner=args.pruner,
-        metric=args.metric,
-        space=args.space,
-        eval_episodes=args.eval_episodes,
-        eval_every=args.eval_every,
-        sampler_seed=args.sampler_seed,
-        log=lambda line: print(line, flush=True),
-    )
+    kwargs = {
+        "config": args.config,
+        "trials": args.trials,
+        "timesteps": args.timesteps,
+        "storage": args.storage,
+        "study_name": args.study_name,
+        "seeds": args.seeds,
+        "seed": args.seed,
+        "max_minutes": args.max_minutes,
+        "out": args.out,
+        "sampler": args.sampler,
+        "pruner": args.pruner,
+        "metric": args.metric,
+        "space": args.space,
+        "eval_episodes": args.eval_episodes,
+        "eval_every": args.eval_every,
+        "sampler_seed": args.sampler_seed,
+        "heartbeat_s": args.heartbeat_s,
+        "grace_period_s": args.grace_period_s,
+    }
+    if args.ray is not None:
+        summary = tune_on_ray(args.algo, args.ray, args.workers, **kwargs)
+    elif args.workers is not None:
+        raise ValueError("--workers: search workers run on Ray; add --ray")
+    else:
+        summary = tune(args.algo, log=lambda line: print(line, flush=True), **kwargs)
     print(format_summary(summary))
     if args.json:
         write_json(args.json, summary)
     return 0 if summary["best_trial"] is not None else 1
+
+
+def tune_on_ray(
+    algo: str, ray: bool | str, workers: int | None = None, **kwargs: Any
+) -> dict[str, Any]:
+    """:func:`tune` with its trials run by ``workers`` search workers on Ray
+    (:func:`training.cluster.tune_workers`; default one per CPU of the cluster).
+
+    The driver first opens the study (checking every argument and the study's settings,
+    with no trial run), then starts the workers, each the search loop of :func:`tune`
+    against the same database, and at the end summarizes the study and writes
+    ``best.yml``. ``storage`` must be a database server the workers reach when ``ray``
+    is a cluster address (an SQLite file is one machine's).
+    """
+    from training.cluster import tune_workers
+
+    if workers is not None:
+        workers = _check_int("workers", workers, 1)
+    storage = kwargs.get("storage")
+    if ray is not True and (storage is None or storage.startswith("sqlite")):
+        raise ValueError(
+            f"--ray {ray}: give --storage a database server every node reaches (e.g. "
+            "postgresql://...): an SQLite file is one machine's"
+        )
+    out = kwargs.get("out")
+    if out is not None:
+        kwargs["out"] = str(Path(out).resolve())  # a worker's working directory is its own
+    for key in ("config", "space"):
+        if kwargs.get(key) is not None:
+            kwargs[key] = str(Path(kwargs[key]).resolve())
+    tune(algo, **kwargs, run=False)  # every check, the study created: before any worker
+    _, count = tune_workers(ray, workers, {"algo": algo, **kwargs})
+    summary = tune(algo, **kwargs, run=False)
+    summary["workers"] = count
+    return summary
