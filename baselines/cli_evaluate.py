@@ -14,6 +14,10 @@ with those kwargs, its training scenario included, unless ``--env-id``,
 ``--scenario`` or ``--env-kwarg`` say otherwise. A kwarg set to another value than
 the agent was trained with is refused by the loader unless ``--allow-env-mismatch``;
 the scenario is meant to vary and is always accepted.
+
+More episodes than ``--chunk-episodes`` are evaluated in chunks of that many
+(:mod:`baselines.campaign`), one after the other or, with ``--ray [ADDRESS]``, as Ray
+tasks, each loading its own copy of the policy: the same numbers either way.
 """
 
 from __future__ import annotations

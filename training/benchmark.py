@@ -26,9 +26,16 @@ Each policy acts in its own env id with the family's env kwargs and reset option
 A job (policy, family, level) that raises, e.g. a plan that cannot be found for a
 50 s slew, is recorded as failed with its message and counts as 0% success.
 
+Each job's episodes are split into chunks of ``--chunk-episodes`` (:func:`run_chunk`,
+:mod:`baselines.campaign`), run in this process or, with ``--ray``, as Ray tasks
+(:mod:`baselines.cluster`), and put back together in episode order (:func:`level_entry`):
+the same numbers either way. With an ``--out``, finished chunks are kept in
+``<out>/chunks/`` (:class:`ChunkStore`) for ``--resume``.
+
 Outputs: the result dict (``--json``), ``BENCHMARK.md`` (the families, a
 policy x level table per family, where each policy breaks, the protocol for outside
-methods) and one figure per family, ``benchmark_<family>.png``.
+methods; :mod:`training.benchmark_report`) and one figure per family,
+``benchmark_<family>.png`` (:mod:`training.benchmark_plots`).
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ SQLAlchemy URL (``--storage``). Running the same command again continues the stu
 trials done are kept, and ``--trials N`` is the study's total of finished (complete or
 pruned) trials, so a rerun after an interruption runs only what is missing and a larger
 ``N`` extends the study. A trial whose process was killed stays ``running`` until its
-heartbeat is ``GRACE_PERIOD_S`` old; the next trial started after that marks it failed
+heartbeat is ``--grace-period-s`` (default 120 s) old; the next trial started after that marks it failed
 and queues it once more with the same hyperparameters. ``--max-minutes M``: no trial
 starts after M minutes (the one running finishes). ``--sampler-seed S`` seeds the
 sampler with S plus the number of trials the study has, so a rerun draws new points. A
@@ -51,6 +51,11 @@ liar, so concurrent trials differ), and each stops once the study has 64 finishe
 Each machine keeps the run directories of its own trials; ``best.yml`` needs only the
 database. Give no ``--sampler-seed`` there, or a different one per machine: equal seeds
 sample equal hyperparameters. Errors print the URL with its password hidden.
+
+On a Ray cluster, ``--ray [ADDRESS] --workers K`` runs K such workers as Ray tasks
+(:func:`tune_on_ray`, :mod:`training.cluster`) and summarizes the study at the end;
+``--heartbeat-s`` and ``--grace-period-s`` set how soon a killed worker's trial is
+failed and queued again.
 
 Outputs in ``--out``: ``study.db`` (by default), ``trial_<n>/``, and ``best.yml``, the
 best trial's config with the base config's ``n_timesteps``, ready for
