@@ -27,8 +27,8 @@ SQLAlchemy URL (``--storage``). Running the same command again continues the stu
 trials done are kept, and ``--trials N`` is the study's total of finished (complete or
 pruned) trials, so a rerun after an interruption runs only what is missing and a larger
 ``N`` extends the study. A trial whose process was killed stays ``running`` until its
-heartbeat is ``--grace-period-s`` (default 120 s) old; the next trial started after that marks it failed
-and queues it once more with the same hyperparameters. ``--max-minutes M``: no trial
+heartbeat is ``--grace-period-s`` (default 120 s) old; the next trial started after
+that marks it failed and queues it once more with the same hyperparameters. ``--max-minutes M``: no trial
 starts after M minutes (the one running finishes). ``--sampler-seed S`` seeds the
 sampler with S plus the number of trials the study has, so a rerun draws new points. A
 study remembers the algo, base config, space, metric, steps, seeds and evaluation
