@@ -4,9 +4,9 @@ Commands that split their work into independent tasks (``cmg-gym evaluate`` and
 ``cmg-gym benchmark`` into episode chunks, ``cmg-gym train --seeds`` into one run per
 seed, ``cmg-gym tune --workers`` into search workers) hand them to a :class:`Runner`:
 :class:`LocalRunner` runs them one after the other, :class:`RayRunner` submits them all
-as Ray tasks (``@ray.remote`` functions over plain data) and returns the results in
-submission order (``ray.get`` on the list), so a result never depends on which worker
-ran a task or when it finished. A task whose worker dies (a killed process, a lost
+as Ray tasks (``@ray.remote`` functions over plain data) and hands each result back
+with its task's index, so the commands assemble them in submission order and a result
+never depends on which worker ran a task or when it finished. A task whose worker dies (a killed process, a lost
 node) is run again by Ray, up to :data:`TASK_RETRIES` times; an exception raised by the
 task itself is not retried (the commands record those as results).
 
@@ -35,16 +35,26 @@ address of a running Ray cluster (``"auto"``, ``"HOST:6379"``, ``"ray://HOST:100
 
 
 class Runner(Protocol):
-    """Runs ``fn(*args)`` for each tuple of ``tasks`` and returns the results in order."""
+    """Runs ``fn(*args)`` for each tuple of ``tasks``."""
+
+    def imap(
+        self, fn: Callable[..., Any], tasks: Sequence[tuple[Any, ...]], *, desc: str = "tasks"
+    ) -> Iterator[tuple[int, Any]]:
+        """``(index of the task, its result)`` as each task finishes."""
+        ...
 
     def map(
-        self,
-        fn: Callable[..., Any],
-        tasks: Sequence[tuple[Any, ...]],
-        *,
-        desc: str = "tasks",
-        on_result: Callable[[int, Any], None] | None = None,
-    ) -> list[Any]: ...
+        self, fn: Callable[..., Any], tasks: Sequence[tuple[Any, ...]], *, desc: str = "tasks"
+    ) -> list[Any]:
+        """Every result, in the order of ``tasks``."""
+        ...
+
+
+def _in_order(pairs: Iterator[tuple[int, Any]], count: int) -> list[Any]:
+    results: list[Any] = [None] * count
+    for i, result in pairs:
+        results[i] = result
+    return results
 
 
 def add_ray_argument(parser: argparse.ArgumentParser, what: str) -> None:
@@ -75,56 +85,54 @@ class LocalRunner:
     def __init__(self, progress: bool = True) -> None:
         self.progress = progress
 
-    def map(
-        self,
-        fn: Callable[..., Any],
-        tasks: Sequence[tuple[Any, ...]],
-        *,
-        desc: str = "tasks",
-        on_result: Callable[[int, Any], None] | None = None,
-    ) -> list[Any]:
-        results = []
+    def imap(
+        self, fn: Callable[..., Any], tasks: Sequence[tuple[Any, ...]], *, desc: str = "tasks"
+    ) -> Iterator[tuple[int, Any]]:
         for i, args in enumerate(tqdm(tasks, desc=desc, unit="task", disable=not self.progress)):
-            results.append(fn(*args))
-            if on_result is not None:
-                on_result(i, results[-1])
-        return results
+            yield i, fn(*args)
+
+    def map(
+        self, fn: Callable[..., Any], tasks: Sequence[tuple[Any, ...]], *, desc: str = "tasks"
+    ) -> list[Any]:
+        return _in_order(self.imap(fn, tasks, desc=desc), len(tasks))
 
 
 class RayRunner:
-    """Every task as a Ray task of ``num_cpus`` CPUs, all submitted at once.
+    """Every task as a Ray task of ``num_cpus`` CPUs.
 
-    Ray decides where each runs (one task per free CPU, on any node); the results come
-    back in submission order whatever the finish order. ``on_result(i, result)`` is
-    called in the driver as each task finishes (in finish order), e.g. to store it.
+    Ray decides where each runs (one task per free CPU, on any node). At most
+    :attr:`in_flight` tasks are submitted and not yet collected at a time (four per CPU
+    of the cluster), Ray's pattern for limiting pending tasks, so a campaign of 100,000
+    chunks holds neither 100,000 task specs nor all their results in the driver.
     """
 
     def __init__(self, num_cpus: float = 1, progress: bool = True) -> None:
         self.ray = require_ray()
         self.num_cpus = num_cpus
         self.progress = progress
+        self.in_flight = max(4 * self.cluster_cpus(), 8)
 
-    def map(
-        self,
-        fn: Callable[..., Any],
-        tasks: Sequence[tuple[Any, ...]],
-        *,
-        desc: str = "tasks",
-        on_result: Callable[[int, Any], None] | None = None,
-    ) -> list[Any]:
+    def imap(
+        self, fn: Callable[..., Any], tasks: Sequence[tuple[Any, ...]], *, desc: str = "tasks"
+    ) -> Iterator[tuple[int, Any]]:
         ray = self.ray
         remote = ray.remote(num_cpus=self.num_cpus, max_retries=TASK_RETRIES)(fn)
-        refs = [remote.remote(*args) for args in tasks]
-        index = {ref: i for i, ref in enumerate(refs)}
-        pending = list(refs)
-        with tqdm(total=len(refs), desc=desc, unit="task", disable=not self.progress) as bar:
-            while pending:
-                done, pending = ray.wait(pending, num_returns=1)
+        index: dict[Any, int] = {}
+        submitted = 0
+        with tqdm(total=len(tasks), desc=desc, unit="task", disable=not self.progress) as bar:
+            while submitted < len(tasks) or index:
+                while submitted < len(tasks) and len(index) < self.in_flight:
+                    index[remote.remote(*tasks[submitted])] = submitted
+                    submitted += 1
+                done, _ = ray.wait(list(index), num_returns=1)
                 for ref in done:
-                    if on_result is not None:
-                        on_result(index[ref], ray.get(ref))
+                    yield index.pop(ref), ray.get(ref)
                     bar.update(1)
-        return ray.get(refs)
+
+    def map(
+        self, fn: Callable[..., Any], tasks: Sequence[tuple[Any, ...]], *, desc: str = "tasks"
+    ) -> list[Any]:
+        return _in_order(self.imap(fn, tasks, desc=desc), len(tasks))
 
     def cluster_cpus(self) -> int:
         """The CPUs of the cluster (all nodes)."""

@@ -51,7 +51,7 @@ import time
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -385,7 +385,8 @@ class ChunkStore:
         return read_json_object(path, "--resume") if path.is_file() else None
 
     def put(self, task: tuple[Any, ...], part: dict[str, Any]) -> None:
-        write_json(self.path(task), part)
+        # Compact: a 10,000-episode campaign keeps ~1e5 of these.
+        write_text(self.path(task), json.dumps(jsonable(part), allow_nan=False))
 
 
 # -- the summary: where each policy breaks ------------------------------------------------------
@@ -682,31 +683,41 @@ def run_jobs(
     run: Runner,
     store: ChunkStore | None = None,
 ) -> list[dict[str, Any]]:
-    """Every job's chunks as tasks of ``run``, then each job's entry from its chunks (in
-    episode order). Chunks ``store`` already holds are not run again; each finished one
-    is added to it."""
+    """Every job's chunks as tasks of ``run``, and each job's entry from its chunks (in
+    episode order) as soon as the last one is in; a job's chunks are then dropped, so
+    the driver holds the episodes of unfinished jobs only. Chunks ``store`` already holds
+    are not run again; each finished one is added to it."""
+    per_job = len(chunks(episodes, chunk_episodes))
     tasks = [
         t
         for spec, fam, lv in jobs
         for t in job_tasks(spec, fam, lv, episodes, seed, chunk_episodes)
     ]
-    parts: list[dict[str, Any] | None] = [store.get(t) if store else None for t in tasks]
-    todo = [i for i, p in enumerate(parts) if p is None]
+    parts: dict[int, dict[int, dict[str, Any]]] = {}
+    results: list[dict[str, Any] | None] = [None] * len(jobs)
 
-    def keep(k: int, part: dict[str, Any]) -> None:
+    def add(i: int, part: dict[str, Any]) -> None:
+        job, k = divmod(i, per_job)
+        parts.setdefault(job, {})[k] = part
+        if len(parts[job]) == per_job:
+            spec, fam, lv = jobs[job]
+            mine = parts.pop(job)
+            results[job] = level_entry(
+                spec, fam, lv, episodes, seed, [mine[c] for c in range(per_job)]
+            )
+
+    todo = []
+    for i, task in enumerate(tasks):
+        kept = store.get(task) if store is not None else None
+        if kept is None:
+            todo.append(i)
+        else:
+            add(i, kept)
+    for k, part in run.imap(run_chunk, [tasks[i] for i in todo], desc="benchmark"):
         if store is not None:
             store.put(tasks[todo[k]], part)
-
-    done = run.map(run_chunk, [tasks[i] for i in todo], desc="benchmark", on_result=keep)
-    for i, part in zip(todo, done, strict=True):
-        parts[i] = part
-    results, k = [], 0
-    for spec, fam, lv in jobs:
-        count = len(chunks(episodes, chunk_episodes))
-        mine = [p for p in parts[k : k + count] if p is not None]
-        results.append(level_entry(spec, fam, lv, episodes, seed, mine))
-        k += count
-    return results
+        add(todo[k], part)
+    return cast(list[dict[str, Any]], results)  # every job's last chunk came in
 
 
 def write_outputs(
