@@ -10,8 +10,10 @@ chunks are put back together in episode order (:func:`merge`).
 Why chunks are part of the campaign's definition: the classical policies act on each
 episode of a batch independently, but a learned policy's actions depend in their last
 bits on how many observations its network sees at once (torch's matrix products pick
-their kernels by batch size; measured on the shipped agents: the same episode in a
-batch of 8 and of 3 ends 1e-7 deg apart). So the chunk boundaries depend only on
+their kernels by batch size), and in a closed loop the last bits can decide an outcome
+(measured: every shipped agent ends the same 8 episodes at other final errors when they
+are batched as 3 + 1 + 4; for ``ppo_v1_s0`` one of 7 paper slews succeeds in one batching
+only, ``tests/test_campaign.py``). So the chunk boundaries depend only on
 ``episodes`` and ``chunk_episodes``, never on the number of workers, and a run without
 Ray evaluates the same chunks one after the other: the same ``chunk_episodes`` gives
 the same numbers, bit for bit, with or without a cluster. With ``episodes <=

@@ -3,12 +3,13 @@
 Commands that split their work into independent tasks (``cmg-gym evaluate`` and
 ``cmg-gym benchmark`` into episode chunks, ``cmg-gym train --seeds`` into one run per
 seed, ``cmg-gym tune --workers`` into search workers) hand them to a :class:`Runner`:
-:class:`LocalRunner` runs them one after the other, :class:`RayRunner` submits them all
-as Ray tasks (``@ray.remote`` functions over plain data) and hands each result back
-with its task's index, so the commands assemble them in submission order and a result
-never depends on which worker ran a task or when it finished. A task whose worker dies (a killed process, a lost
-node) is run again by Ray, up to :data:`TASK_RETRIES` times; an exception raised by the
-task itself is not retried (the commands record those as results).
+:class:`LocalRunner` runs them one after the other, :class:`RayRunner` as Ray tasks
+(``@ray.remote`` functions over plain data), handing each result back with its task's
+index, so the commands assemble them in submission order and a result never depends
+on which worker ran a task or when it finished. A task whose worker dies (a killed
+process, a lost node) is run again by Ray, up to :data:`TASK_RETRIES` times; an
+exception raised by the task itself is not retried (the commands record those as
+results).
 
 Ray is optional (the ``cluster`` extra) and imported only when a command is given
 ``--ray``: without it every command runs in this process as before, and ``--ray``
@@ -20,6 +21,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import socket
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, Protocol
 
@@ -31,7 +33,7 @@ TASK_RETRIES = 3
 
 RayTarget = bool | str | None
 """``None``/``False``: this process; ``True``: a new local Ray instance; a string: the
-address of a running Ray cluster (``"auto"``, ``"HOST:6379"``, ``"ray://HOST:10001"``)."""
+address of a running Ray cluster (``"auto"``, ``"HOST:6379"``)."""
 
 
 class Runner(Protocol):
@@ -139,6 +141,18 @@ class RayRunner:
         return int(self.ray.cluster_resources().get("CPU", 0))
 
 
+def _check_reachable(address: str) -> None:
+    """``ValueError`` if ``HOST:PORT`` accepts no connection: Ray itself would retry an
+    unreachable head for minutes before it gives up."""
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or not host or "://" in address:
+        return  # "local", "auto" and other forms: Ray's own checks
+    try:
+        socket.create_connection((host, int(port)), timeout=10).close()
+    except OSError as exc:
+        raise ValueError(f"--ray {address}: no Ray head reachable there ({exc})") from None
+
+
 @contextlib.contextmanager
 def runner(
     ray: RayTarget = None, *, progress: bool = True, num_cpus: float = 1
@@ -165,11 +179,12 @@ def ray_runner(
     if ray is not True and (not isinstance(ray, str) or not ray.strip()):
         raise ValueError(f"--ray: expected nothing or a cluster address, got {ray!r}")
     mod = require_ray()
+    # "local": a new instance even where `ray start` runs one (ray.init() would join it).
+    address = "local" if ray is True else ray.strip()
+    _check_reachable(address)
     if mod.is_initialized():
         yield RayRunner(num_cpus, progress)
         return
-    # "local": a new instance even where `ray start` runs one (ray.init() would join it).
-    address = "local" if ray is True else ray.strip()
     # A local instance without the dashboard: it needs ray[default], which the extra skips.
     local = {"include_dashboard": False} if address == "local" else {}
     try:

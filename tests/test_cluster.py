@@ -196,3 +196,13 @@ def test_training_seeds_on_ray_one_run_each_and_a_killed_run_resumes(ray_local, 
     assert len(json.loads((dirs[3] / "run.json").read_text())["commands"]) == 2  # resumed once
     with pytest.raises(ValueError, match="already holds a run; use --resume"):
         train_seeds("ppo", dirs, ray=True, config=str(config))
+
+
+def test_an_unreachable_address_is_a_one_line_error(capsys):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # closed again: nothing listens there
+    argv = ["evaluate", "--policy", "gsr", "--episodes", "2", "--chunk-episodes", "1"]
+    assert main([*argv, "--ray", f"127.0.0.1:{port}"]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith(f"cmg-gym: --ray 127.0.0.1:{port}: no Ray head reachable there")
