@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from baselines.campaign import DEFAULT_CHUNK_EPISODES
 from baselines.families import TUNED_GAINS
 from training.benchmark import (
     CLASSICAL_ENV_ID,
@@ -267,6 +268,18 @@ def _tuned_text(family: str) -> str:
     return ", ".join(f"{k} = {v:g}" for k, v in gains.items()) or "the paper's gains"
 
 
+def _chunk_text(report: dict[str, Any]) -> str:
+    """How the episodes of a level were batched, where it was not one batch."""
+    size = report.get("chunk_episodes")
+    if size is None or report["episodes"] <= size:
+        return ""
+    ran = "on Ray" if report.get("ray") else "in one process"
+    return (
+        f", evaluated in consecutive chunks of {size} episodes ({ran}; an agent's numbers "
+        "depend on the chunk size, not on where the chunks ran)"
+    )
+
+
 def report_text(
     report: dict[str, Any], figures: dict[str, str], json_link: str | None = None
 ) -> str:
@@ -287,6 +300,7 @@ def report_text(
         "first column). Every policy runs every level on the same held-out seeds: "
         f"{n} episodes per level, episode i seeded {seed} + i"
         + (" (`--quick`: the families' quick levels only)" if report["quick"] else "")
+        + _chunk_text(report)
         + ". Each cell of the tables is `success rate / min m` (the smallest singularity "
         "measure over all episodes of the level); `raised`: the policy could not act on "
         "that level (its message is in the JSON) and counts as 0% success. With "
@@ -371,7 +385,9 @@ def protocol_text(report: dict[str, Any]) -> list[str]:
         f"- **Seeds**: {DEFAULT_EPISODES} episodes per level, episode i reset with seed "
         f"{DEFAULT_SEED} + i (held out: trainings use small seeds), through "
         "`baselines.evaluation.evaluate` (the batched env; sub-env i seeded so is the single "
-        "env seeded so).",
+        "env seeded so), all episodes of a level in one batch (more than "
+        f"{DEFAULT_CHUNK_EPISODES} in consecutive chunks of {DEFAULT_CHUNK_EPISODES}, "
+        "`baselines.campaign`: a network's last bits depend on its batch).",
         "- **Success**: at the end of the episode (the horizon: 200 s, or T + 50 s on "
         "`agile`) the true pointing error is at most 1 deg and the true body rate at most "
         '1e-3 rad/s (`info["is_success"]`; under `sensing` the truth, not the measurement). '
