@@ -17,16 +17,19 @@ only, ``tests/test_campaign.py``). So the chunk boundaries depend only on
 ``episodes`` and ``chunk_episodes``, never on the number of workers, and a run without
 Ray evaluates the same chunks one after the other: the same ``chunk_episodes`` gives
 the same numbers, bit for bit, with or without a cluster. With ``episodes <=
-chunk_episodes`` (the default commands) a campaign is one plain ``evaluate``.
+chunk_episodes`` (the default commands) a campaign is one plain ``evaluate``. Every
+chunk runs with one BLAS thread (:func:`one_blas_thread`).
 """
 
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable
+import contextlib
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from baselines.cluster import LocalRunner, Runner
 from baselines.evaluation import EvaluationResult, aggregate, evaluate
@@ -35,6 +38,20 @@ from baselines.policy import Policy
 DEFAULT_CHUNK_EPISODES = 100
 """Episodes per chunk: large enough that the batched env and a network's forward pass
 run at full speed, small enough that a 10,000-episode level spreads over 100 tasks."""
+
+
+@contextlib.contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """BLAS and LAPACK (OpenBLAS under numpy and scipy) on one thread for the block.
+
+    Every chunk runs so, wherever it runs: the re-planning reference's SLSQP solves end in
+    other last bits on 2 BLAS threads than on 1 (measured: a 90 deg yaw-offset level's
+    median final error 5.8956e-05 against 5.8959e-05 deg), and a Ray worker has one
+    thread (Ray sets ``OMP_NUM_THREADS=1``). So the numbers depend neither on where a
+    chunk ran nor on the core count of the machine.
+    """
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
 
 
 def check_chunk_episodes(chunk_episodes: Any) -> int:
@@ -85,19 +102,20 @@ def evaluate_chunk(
     :func:`evaluate_campaign` (a module-level function, so a worker imports it instead
     of unpickling code).
     """
-    return evaluate(
-        make_policy(),
-        scenario,
-        stop - start,
-        seed + start,
-        env_kwargs=env_kwargs,
-        progress=False,
-        record=record,
-        options=options,
-        deterministic=deterministic,
-        policy_name=policy_name,
-        env_id=env_id,
-    )
+    with one_blas_thread():
+        return evaluate(
+            make_policy(),
+            scenario,
+            stop - start,
+            seed + start,
+            env_kwargs=env_kwargs,
+            progress=False,
+            record=record,
+            options=options,
+            deterministic=deterministic,
+            policy_name=policy_name,
+            env_id=env_id,
+        )
 
 
 def merge(parts: list[EvaluationResult], seed: int) -> EvaluationResult:

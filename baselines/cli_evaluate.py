@@ -33,7 +33,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from baselines.campaign import add_chunk_argument, check_chunk_episodes, evaluate_campaign
+from baselines.campaign import (
+    add_chunk_argument,
+    check_chunk_episodes,
+    evaluate_campaign,
+    one_blas_thread,
+)
 from baselines.cluster import add_ray_argument, runner
 from baselines.evaluation import ENV_KWARGS, EvaluationResult, evaluate, yaw_offset_options
 from baselines.policies import POLICY_NAMES, make_policy
@@ -227,17 +232,18 @@ def run(args: argparse.Namespace) -> int:
     policy, label = load_policy(args.policy, config, **loading)
     episodes = episodes if episodes is not None else 10
     if args.ray is None and episodes <= check_chunk_episodes(args.chunk_episodes):
-        result = evaluate(
-            policy,
-            scenario,
-            episodes,
-            args.seed,
-            env_kwargs=env_kwargs,
-            progress=not args.no_progress,
-            options=options,
-            policy_name=label,
-            env_id=env_id,
-        )
+        with one_blas_thread():  # as every chunk of a campaign runs
+            result = evaluate(
+                policy,
+                scenario,
+                episodes,
+                args.seed,
+                env_kwargs=env_kwargs,
+                progress=not args.no_progress,
+                options=options,
+                policy_name=label,
+                env_id=env_id,
+            )
     else:
         # Each chunk loads its own copy where it runs (the policy above checked the spec).
         with runner(args.ray, progress=not args.no_progress) as run:

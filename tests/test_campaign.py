@@ -11,14 +11,16 @@ import sys
 
 import pytest
 import torch
+from threadpoolctl import threadpool_info
 
 from baselines.campaign import chunks, evaluate_campaign
 from baselines.evaluation import evaluate, yaw_offset_options
+from baselines.families import FAMILIES
 from baselines.policies import make_policy
 from cmg_gym.cli import main
 from cmg_gym.config import SlewConfigV1, make_config
 from training.agents import load_policy, shipped_agents
-from training.benchmark import benchmark
+from training.benchmark import PolicySpec, benchmark, run_level
 
 AGENT = next(p for p in shipped_agents() if p.name == "ppo_v1_s0")
 CONFIG = make_config(SlewConfigV1, {"scenario": "paper"})
@@ -122,3 +124,17 @@ def test_baselines_import_neither_ray_nor_training():
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.strip() == "[]"
+
+
+def test_every_chunk_runs_on_one_blas_thread():
+    # SLSQP (the re-planning reference) ends in other last bits on 2 BLAS threads than on
+    # 1, and a Ray worker has 1: so every chunk, wherever it runs, has 1.
+    seen = []
+
+    def build(family, level, config):
+        seen.append({i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"})
+        return make_policy("gsr", config)
+
+    spec = PolicySpec("probe", "custom", "CMGSlew-v1", build)
+    entry = run_level(spec, FAMILIES["yaw_offset"], 0.0, 3, 0, chunk_episodes=2)
+    assert entry["status"] == "ok" and seen == [{1}, {1}]

@@ -60,6 +60,7 @@ from baselines.campaign import (
     add_chunk_argument,
     check_chunk_episodes,
     chunks,
+    one_blas_thread,
 )
 from baselines.cluster import RayRunner, RayTarget, Runner, add_ray_argument, runner
 from baselines.evaluation import aggregate, evaluate
@@ -255,12 +256,13 @@ def run_chunk(
     """
     began = time.monotonic()
     try:
-        policy = spec.build(family, level, _acting_config(spec, family, level))
-        result = evaluate(
-            policy, family.scenario, stop - start, seed + start, options=options,
-            env_kwargs=spec.env_kwargs(family, level), progress=False, policy_name=spec.name,
-            env_id=spec.env_id,
-        )  # fmt: skip
+        with one_blas_thread():
+            policy = spec.build(family, level, _acting_config(spec, family, level))
+            result = evaluate(
+                policy, family.scenario, stop - start, seed + start, options=options,
+                env_kwargs=spec.env_kwargs(family, level), progress=False,
+                policy_name=spec.name, env_id=spec.env_id,
+            )  # fmt: skip
     except Exception as exc:  # a policy that cannot act on a level is a result, not a crash
         return {
             "status": "failed",
