@@ -12,12 +12,14 @@ time per trial of each::
 
     .venv/bin/python scripts/tune_launchers.py --trials 6 --timesteps 1024
 
-Writes only under ``--out`` (default a temporary directory).
+Writes only under ``--out`` (default a temporary directory). Ray Tune needs the
+``rllib`` extra's packages (pandas, pyarrow, tensorboardX).
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 import tempfile
 import time
@@ -44,6 +46,13 @@ SPACE = {
         "net_width": {"choices": [8, 16]},
     }
 }
+
+
+def define_by_run(trial, search: dict) -> None:
+    """The search space for ``OptunaSearch``: the same points as ``cmg-gym tune``'s."""
+    from training.tune import sample_params
+
+    sample_params(trial, search)
 
 
 def tune_trial(config: dict, base: dict, out: str, steps: int) -> None:
@@ -75,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     from ray import tune as ray_tune
     from ray.tune.search.optuna import OptunaSearch
 
-    from training.tune import open_storage, read_space, sample_params, tune_on_ray
+    from training.tune import open_storage, read_space, tune_on_ray
 
     out = Path(args.out or tempfile.mkdtemp(prefix="tune-launchers-")).resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -94,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         ours = time.monotonic() - began
         began = time.monotonic()
         searcher = OptunaSearch(
-            space=lambda trial: sample_params(trial, search) and None, metric="value",
+            space=functools.partial(define_by_run, search=search), metric="value",
             mode="max", storage=open_storage(f"sqlite:///{out / 'raytune.db'}"),
             study_name="raytune", sampler=optuna.samplers.RandomSampler(),
         )  # fmt: skip
