@@ -55,7 +55,8 @@ sample equal hyperparameters. Errors print the URL with its password hidden.
 On a Ray cluster, ``--ray [ADDRESS] --workers K`` runs K such workers as Ray tasks
 (:func:`tune_on_ray`, :mod:`training.cluster`) and summarizes the study at the end;
 ``--heartbeat-s`` and ``--grace-period-s`` set how soon a killed worker's trial is
-failed and queued again.
+failed and queued again. Each trial records the ``worker`` (``host:pid``) that ran it
+in its user attributes.
 
 Outputs in ``--out``: ``study.db`` (by default), ``trial_<n>/``, and ``best.yml``, the
 best trial's config with the base config's ``n_timesteps``, ready for
@@ -73,6 +74,7 @@ import json
 import math
 import os
 import shlex
+import socket
 import time
 import warnings
 from collections.abc import Callable
@@ -426,6 +428,8 @@ class TrialRunner:
             self.algo, self.base, sample_params(trial, self.space), self.policy_kwargs
         )
         trial.set_user_attr("config", jsonable(hp))
+        # Which machine and process ran it: trials of one study run on many.
+        trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
         trial_dir = self.out_dir / f"trial_{trial.number}"
         config = trial_dir / "config.yml"
         write_text(config, yaml.safe_dump({self.env_id: hp}, sort_keys=False))
