@@ -76,33 +76,54 @@ def test_one_chunk_is_a_plain_evaluate_and_chunks_are_evaluates_of_their_slices(
     assert _run(gsr, 7, 2, options).to_dict() == _run(gsr, 7, 7, options).to_dict()
 
 
+def _gsr(family, level, config):
+    return make_policy("gsr", config)
+
+
+def _interrupted_at(calls: list, at: int, family, level, config):
+    calls.append(level)
+    if len(calls) == at:
+        raise KeyboardInterrupt  # as Ctrl-C (or a dead driver) stops a campaign
+    return _gsr(family, level, config)
+
+
 def test_an_interrupted_benchmark_resumes_from_its_chunks(tmp_path):
-    grid = dict(classical=("gsr",), agents=False, quick=True, episodes=5, chunk_episodes=2,
+    grid = dict(classical=(), agents=False, quick=True, episodes=5, chunk_episodes=2,
                 progress=False, command="t")  # fmt: skip
-    full = benchmark(["sensing"], out=tmp_path, **grid)
-    store = tmp_path / "chunks" / "gsr"
-    assert sorted(f.name for f in store.glob("*.json")) == sorted(
-        f"sensing_{lv}_{a}-{b}.json" for lv in ("0", "0.75") for a, b in chunks(5, 2)
-    )
-    # "Interrupt": one chunk lost; another kept but marked, to see that it is reused.
-    lost, marked = store / "sensing_0_2-4.json", store / "sensing_0_0-2.json"
-    lost.unlink()
+    spec = functools.partial(PolicySpec, "g", "custom", "CMGSlew-v1")
+    full = benchmark(["sensing"], [spec(_gsr)], out=tmp_path / "full", **grid)
+    assert not (tmp_path / "full" / "chunks").exists()  # complete: nothing kept to resume
+    out, calls = tmp_path / "cut", []
+    with pytest.raises(KeyboardInterrupt):
+        benchmark(["sensing"], [spec(functools.partial(_interrupted_at, calls, 4))], out=out,
+                  **grid)  # fmt: skip
+    store = out / "chunks" / "g"
+    assert sorted(f.name for f in store.glob("*.json")) == [
+        "sensing_0_0-2.json", "sensing_0_2-4.json", "sensing_0_4-5.json"
+    ]  # fmt: skip
+    # One finished chunk marked, to see that the resumed run reads it instead of rerunning.
+    marked = store / "sensing_0_0-2.json"
     kept = json.loads(marked.read_text())
     kept["episodes"][0]["final_error_deg"] = 123.0
     marked.write_text(json.dumps(kept))
-    resumed = benchmark(["sensing"], out=tmp_path, resume=True, **grid)
-    assert lost.is_file()  # recomputed and stored again
-    first = resumed["results"][0]
-    assert first["aggregate"]["final_error_deg_max"] == 123.0  # read back, not rerun
-    keys = ("success_rate", "min_singularity_measure_min", "episode_success")
-    assert [[r[k] for k in keys] for r in resumed["results"]] == [
-        [r[k] for k in keys] for r in full["results"]
-    ]
     with pytest.raises(ValueError, match="--resume: .* other settings \\(episodes\\)"):
-        benchmark(["sensing"], out=tmp_path, resume=True, **{**grid, "episodes": 6})
-    # Without --resume, a run starts afresh.
-    again = benchmark(["sensing"], out=tmp_path, **grid)
-    assert again["results"][0]["aggregate"] == full["results"][0]["aggregate"]
+        benchmark(["sensing"], [spec(_gsr)], out=out, resume=True, **{**grid, "episodes": 6})
+    calls.clear()
+    resumed = benchmark(
+        ["sensing"], [spec(functools.partial(_interrupted_at, calls, 0))], out=out,
+        resume=True, **grid,
+    )  # fmt: skip
+    assert calls == [0.75] * 3  # only the level whose chunks were missing
+    assert resumed["results"][0]["aggregate"]["final_error_deg_max"] == 123.0
+    assert resumed["results"][1] == {
+        **full["results"][1],
+        "wall_time_s": resumed["results"][1]["wall_time_s"],
+    }
+    keys = ("success_rate", "min_singularity_measure_min", "episode_success")
+    assert [r[k] for r in resumed["results"] for k in keys] == [
+        r[k] for r in full["results"] for k in keys
+    ]
+    assert not (out / "chunks").exists()
 
 
 def test_without_ray_the_commands_run_and_ray_asks_for_the_extra(monkeypatch, tmp_path, capsys):

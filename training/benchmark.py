@@ -30,7 +30,7 @@ Each job's episodes are split into chunks of ``--chunk-episodes`` (:func:`run_ch
 :mod:`baselines.campaign`), run in this process or, with ``--ray``, as Ray tasks
 (:mod:`baselines.cluster`), and put back together in episode order (:func:`level_entry`):
 the same numbers either way. With an ``--out``, finished chunks are kept in
-``<out>/chunks/`` (:class:`ChunkStore`) for ``--resume``.
+``<out>/chunks/`` (:class:`ChunkStore`) for ``--resume`` until the campaign completes.
 
 Outputs: the result dict (``--json``), ``BENCHMARK.md`` (the families, a
 policy x level table per family, where each policy breaks, the protocol for outside
@@ -46,6 +46,7 @@ import json
 import os
 import re
 import shlex
+import shutil
 import sys
 import time
 import warnings
@@ -350,7 +351,8 @@ def run_level(
 
 class ChunkStore:
     """The finished chunks of a campaign, one JSON file each under ``directory``, so that
-    an interrupted campaign run again with ``resume`` runs only the chunks it lacks.
+    an interrupted campaign run again with ``resume`` runs only the chunks it lacks; the
+    store is removed when the campaign completes.
 
     ``directory/campaign.json`` records the settings the chunks belong to (seed,
     episodes, chunk size, levels, policies); ``resume`` refuses a store of other
@@ -385,6 +387,10 @@ class ChunkStore:
     def get(self, task: tuple[Any, ...]) -> dict[str, Any] | None:
         path = self.path(task)
         return read_json_object(path, "--resume") if path.is_file() else None
+
+    def clear(self) -> None:
+        """Remove the store: the campaign is complete, nothing is left to resume."""
+        shutil.rmtree(self.directory, ignore_errors=True)
 
     def put(self, task: tuple[Any, ...], part: dict[str, Any]) -> None:
         # Compact: a 10,000-episode campaign keeps ~1e5 of these.
@@ -600,7 +606,8 @@ def benchmark(
     family, level; :mod:`baselines.campaign`), run in this process or, with ``ray``
     (``True``: a local Ray instance; or a cluster address), as Ray tasks; the numbers do
     not depend on which. With ``out``, each finished chunk is kept in ``<out>/chunks/``
-    and ``resume`` runs only the chunks an interrupted run of the same settings lacks.
+    until the campaign completes, and ``resume`` runs only the chunks an interrupted run
+    of the same settings lacks.
     """
     start = time.monotonic()
     load_start = os.getloadavg()
@@ -628,6 +635,8 @@ def benchmark(
         with runner(ray, progress=progress) as run:
             results = run_jobs(jobs, n, seed, chunk_episodes, run, store)
             cpus = run.cluster_cpus() if isinstance(run, RayRunner) else None
+        if store is not None:
+            store.clear()
     finally:
         if threads is not None:
             import torch
