@@ -43,10 +43,7 @@ from cmg_gym import physics
 from cmg_gym.config import RESET_OPTION_KEYS, SlewConfigV1
 from cmg_gym.params import Maneuver
 
-ENV_KWARGS = frozenset(f.name for f in fields(SlewConfigV1)) - {"scenario"} | {
-    "max_null_rate",
-    "return_gain",
-}
+ENV_KWARGS = frozenset(f.name for f in fields(SlewConfigV1)) - {"scenario"} | {"max_null_rate", "return_gain"}
 """Keyword arguments that ``env_kwargs`` may set: CMGSlew-v1's (v0's and v1's reward
 arguments; an env refuses those it does not take) and CMGSteering-v0's ``max_null_rate`` and ``return_gain``."""
 
