@@ -318,6 +318,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--json", default=None, metavar="PATH", help="also write the numbers as JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    add_ray_argument(p, "the episode chunks")
+    add_ray_argument(p, "run the episode chunks")
     add_chunk_argument(p)
     p.set_defaults(func=run)

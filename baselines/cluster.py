@@ -67,7 +67,7 @@ def add_ray_argument(parser: argparse.ArgumentParser, what: str) -> None:
         const=True,
         default=None,
         metavar="ADDRESS",
-        help=f"run {what} as Ray tasks: on a new local Ray instance, or on the running "
+        help=f"{what} as Ray tasks: on a new local Ray instance, or on the running "
         f"cluster at ADDRESS (auto, HOST:6379); needs the cluster extra ({INSTALL_HINT})",
     )
 

@@ -804,7 +804,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--figures-dir", default=None, help="where the PNGs go (default --out)")
     p.add_argument("--json", default=None, metavar="PATH", help="write every number here")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    add_ray_argument(p, "the episode chunks of every job")
+    add_ray_argument(p, "run the episode chunks of every job")
     add_chunk_argument(p)
     p.add_argument(
         "--resume", action="store_true",

@@ -64,7 +64,7 @@ def register_train(subparsers: Any) -> None:
     p.add_argument("--max-minutes", type=float, default=None, help="stop after this wall time")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", default=None, metavar="PATH", help="also write the summary here")
-    add_ray_argument(p, "one run per seed (of --seeds)")
+    add_ray_argument(p, "train each seed of --seeds")
     p.set_defaults(func=_run_train)
 
 

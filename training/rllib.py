@@ -160,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--train-batch", type=int, default=4000, help="env steps per iteration")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", default=None, metavar="PATH")
-    add_ray_argument(p, "the env runners and the learner")
+    add_ray_argument(p, "run the env runners and the learner")
     args = p.parse_args(argv)
     summary = train_ppo(
         args.iterations, args.out, ray=args.ray if args.ray is not None else True,

@@ -790,7 +790,7 @@ def register(subparsers: Any) -> None:
         f"{GRACE_PERIOD_S})",
     )  # fmt: skip
     p.add_argument("--json", default=None, metavar="PATH", help="also write the summary here")
-    add_ray_argument(p, "--workers search workers against the study's database")
+    add_ray_argument(p, "run --workers search workers on the study's database")
     p.add_argument(
         "--workers", type=int, default=None,
         help="search workers with --ray (default: one per CPU of the cluster)",
