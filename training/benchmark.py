@@ -820,6 +820,7 @@ def register(subparsers: Any) -> None:
         "--trust", action="store_true",
         help="also load agents from SB3's own files (zips, pickles: they can run code), "
         "e.g. an RL Zoo run directory; only files you made yourself",
+    )  # fmt: skip
     add_ray_argument(p, "run the episode chunks of every job")
     add_chunk_argument(p)
     p.add_argument(

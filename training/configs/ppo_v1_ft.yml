@@ -29,8 +29,8 @@ CMGSlew-v1:
     rounds: 2
     beta: 0.0
     critic_warmup: 0
-    bc_learning_rate: !!float 3e-4
+    bc_learning_rate: !!float 3e-5
     bc_decay: 0.998
-    bc_steps: 16
+    bc_steps: 4
   env_kwargs:
     scenario: random
