@@ -26,6 +26,7 @@ from training.imitation import (
     expert_labeller,
     normalization_of,
     rollout,
+    rollout_tasks,
 )
 from training.memory import HISTORY_LENGTH, Memory, MemoryPolicy
 from training.train import TrainSpec, train
@@ -127,7 +128,7 @@ def test_dagger_grows_the_dataset_with_learner_states_labelled_by_the_expert(sho
     base, _ = rollout(ENV_ID, SHORT, label, 4, 0)
     norm = normalization_of(base.observations, short_env.observation_space)
     cfg = ImitationConfig(expert="pinv", episodes=4, rounds=2, beta=0.0, epochs=2, seed=0)
-    demos, history = dagger(policy, norm, ENV_ID, SHORT, label, cfg, dataset=base)
+    demos, history = dagger(policy, norm, ENV_ID, [(SHORT, label)], cfg, dataset=base)
     steps = short_env.config.max_steps
     assert len(demos) == 3 * 4 * steps
     assert [h["samples"] for h in history] == [4 * steps, 8 * steps, 12 * steps]
@@ -146,6 +147,71 @@ def test_dagger_grows_the_dataset_with_learner_states_labelled_by_the_expert(sho
         np.testing.assert_array_equal(
             label(first, {}, np.ones(len(first), dtype=bool)), demos.actions[rows][starts]
         )
+
+
+def test_a_mixture_of_tasks_splits_the_episodes_and_gives_each_its_seeds(short_env):
+    tasks = [
+        (SHORT, expert_labeller("pinv", short_env.config)),
+        ({**SHORT, "fault": {"probability": 1.0, "time_min": 5.0, "time_max": 5.0}},
+         expert_labeller("privileged", acting_env(ENV_ID, {**SHORT, "fault": {
+             "probability": 1.0, "time_min": 5.0, "time_max": 5.0}}).config)),
+    ]  # fmt: skip
+    demos, stats = rollout_tasks(ENV_ID, tasks, 5, 10)
+    steps = short_env.config.max_steps
+    assert stats.episodes == 5 and len(demos) == 5 * steps
+    assert sorted(set(demos.episodes.tolist())) == [10, 11, 12, 13, 14]
+    # 3 episodes of the first task, 2 of the second: those see a stuck gimbal
+    sigma = demos.observations[:, 7:11]
+    stuck = [e for e in range(10, 15)
+             if np.any(np.all(np.diff(sigma[demos.episodes == e][12:], axis=0) == 0, axis=0))]  # fmt: skip
+    assert stuck == [13, 14]
+    assert demos.metadata["tasks"][1]["fault"]["probability"] == 1.0
+    with pytest.raises(ValueError, match="cannot cover 2 tasks"):
+        rollout_tasks(ENV_ID, tasks, 1, 0)
+
+
+def test_the_privileged_teacher_reads_the_truth_and_the_student_sees_observations():
+    kw = {"scenario": "paper_yaw_offset", "max_yaw_offset_deg": 20.0,
+          "sensing": {"attitude_bias_deg": 2.0, "attitude_noise_deg": 0.5},
+          "disturbance": {"constant_torque": 2.0},
+          "fault": {"probability": 1.0, "time_min": 40.0, "time_max": 40.0}}  # fmt: skip
+    env = acting_env(ENV_ID, kw)
+    teacher = expert_labeller("privileged", env.config)
+    demos, stats = rollout(ENV_ID, kw, teacher, 6, 3, memory="history")
+    # the student's input holds the env's (biased, noisy) observations only: the latest
+    # four, newest first; the truth is in info, which the dataset does not keep
+    k = env.observation_space.shape[0]
+    assert demos.observations.shape[1] == 4 * k
+    ep = demos.episodes == 3
+    obs = demos.observations[ep]
+    np.testing.assert_array_equal(obs[1:, k : 2 * k], obs[:-1, :k])
+    # the observations are the measured ones: the biased error quaternion is off the truth
+    import gymnasium as gym
+
+    venv = gym.make_vec(ENV_ID, num_envs=1, vectorization_mode="vector_entry_point", **kw)
+    first, info = venv.reset(seed=3)
+    np.testing.assert_array_equal(obs[0, :k], first[0])
+    true_q = info["quaternion"][0]
+    target = venv.unwrapped.target_quaternion[0]
+    from cmg_gym import physics
+
+    e_true = physics.quaternion_multiply(physics.quaternion_conjugate(true_q), target)
+    assert not np.allclose(first[0, :4], np.sign(e_true[0]) * e_true, atol=1e-3)
+    # the teacher's label at the first state is a function of the truth: the same truth
+    # under other sensor errors gives the same label
+    label = teacher(first, {**info, "target_quaternion": venv.unwrapped.target_quaternion},
+                    np.ones(1, bool))  # fmt: skip
+    np.testing.assert_array_equal(label, teacher(first * 0.0, {**info, "target_quaternion":
+                                  venv.unwrapped.target_quaternion}, np.ones(1, bool)))  # fmt: skip
+    # and it knows the disturbance and the fault: with no feature the labels differ
+    nominal = expert_labeller(
+        "privileged", acting_env(ENV_ID, {"scenario": "paper_yaw_offset"}).config
+    )
+    info_nominal = {key: v for key, v in info.items() if key != "task"}
+    assert not np.allclose(
+        label, nominal(first, {**info_nominal, "target_quaternion": target[None]}, np.ones(1, bool))
+    )
+    assert stats.expert_share == 1.0
 
 
 def test_first_observation_memory_remembers_each_episodes_start(short_env):
@@ -339,7 +405,7 @@ def test_a_cloned_agent_slews_before_any_rl():
 
     untrained = success()
     cfg = ImitationConfig(expert="pinv", episodes=8, rounds=4, beta=0.5, epochs=20, seed=100)
-    dagger(policy, norm, ENV_ID, kw, label, cfg, dataset=base)
+    dagger(policy, norm, ENV_ID, [(kw, label)], cfg, dataset=base)
     assert untrained == 0.0
     assert success() >= 0.75
 

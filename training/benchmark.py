@@ -68,6 +68,7 @@ from baselines.evaluation import aggregate, evaluate
 from baselines.families import CLASSICAL, FAMILIES, Family, classical_policy
 from baselines.policy import Policy
 from cmg_gym.io import jsonable, read_json_object, write_json, write_text
+from cmg_gym.tasks import FEATURES
 
 DEFAULT_SEED = 2_000_000
 """First held-out seed: episode ``i`` of every level uses ``DEFAULT_SEED + i``."""
@@ -79,6 +80,17 @@ CLASSICAL_ENV_ID = "CMGSlew-v1"
 PROTOCOL_KWARGS = ("success_attitude_deg", "success_rate", "terminate_on_singularity")
 """Env kwargs that set the success rule and episode end: an agent's training values
 are dropped, so it is scored by the env defaults like every other policy."""
+
+TRAINED_OVER_KWARGS = (
+    *FEATURES,
+    "max_yaw_offset_deg",
+    "random_max_angle_deg",
+    "random_min_measure",
+)
+"""Env kwargs of an agent's training env that may differ from a family level's: the task
+features it was trained over (domain randomization, a privileged teacher's student) and
+the scenario's parameters; the level's env is the family's, for agents as for classical
+policies."""
 
 METRICS = (
     ("success_rate", "success_rate"),
@@ -187,10 +199,13 @@ def agent_spec(
         )
     env_id, kwargs = trained
     dropped = {k for k in PROTOCOL_KWARGS if k in kwargs}
+    # what an agent was trained over (task features it was randomized on, the scenario's
+    # parameters) is not what it is: each level's env is the family's, as for every policy
+    trained_over = {k for k in kwargs if k in TRAINED_OVER_KWARGS}
     base = {k: v for k, v in kwargs.items() if k != "scenario" and k not in dropped}
 
     def build(family: Family, level: float, config: Any) -> Policy:
-        allowed = set(family.kwargs(level)) | dropped
+        allowed = set(family.kwargs(level)) | dropped | trained_over
         with warnings.catch_warnings():
             # The differences allowed here are the benchmark's point; recorded per result.
             from training.agents import EnvMismatchWarning

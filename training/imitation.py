@@ -217,9 +217,36 @@ class RolloutStats:
     wall_time_s: float
     failed_seeds: list[int] = field(default_factory=list)
     """Reset seeds of the episodes that did not succeed."""
+    final_errors: list[float] = field(default_factory=list, repr=False)
+    min_measures: list[float] = field(default_factory=list, repr=False)
+    successes: list[bool] = field(default_factory=list, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
-        return dict(self.__dict__)
+        """The summary numbers (not the per-episode lists)."""
+        skip = ("final_errors", "min_measures", "successes")
+        return {k: v for k, v in self.__dict__.items() if k not in skip}
+
+    @classmethod
+    def of_episodes(
+        cls, final_errors: Any, min_measures: Any, successes: Any, seeds: Any,
+        expert_share: float, wall_time_s: float,
+    ) -> RolloutStats:  # fmt: skip
+        """The stats of episodes given one value each (reset seed ``seeds[i]``)."""
+        err, m = np.asarray(final_errors, float), np.asarray(min_measures, float)
+        ok, seeds = np.asarray(successes, bool), np.asarray(seeds)
+        return cls(
+            episodes=int(err.size),
+            success_rate=float(ok.mean()),
+            final_error_deg_median=float(np.nanmedian(err)),
+            final_error_deg_p95=float(np.nanpercentile(err, 95)),
+            min_singularity_measure_median=float(np.median(m)),
+            expert_share=float(expert_share),
+            wall_time_s=float(wall_time_s),
+            failed_seeds=[int(x) for x in seeds[~ok]],
+            final_errors=err.tolist(),
+            min_measures=m.tolist(),
+            successes=ok.tolist(),
+        )
 
 
 def rollout(
@@ -316,17 +343,47 @@ def rollout(
             "rounds": [{"round": round_index, "seed": seed, "episodes": episodes, "beta": beta}],
         },
     )
-    stats = RolloutStats(
-        episodes=episodes,
-        success_rate=float(success.mean()),
-        final_error_deg_median=float(np.nanmedian(final_error)),
-        final_error_deg_p95=float(np.nanpercentile(final_error, 95)),
-        min_singularity_measure_median=float(np.median(min_m)),
-        expert_share=applied_expert / max(applied_total, 1),
-        wall_time_s=time.monotonic() - start,
-        failed_seeds=[seed + int(i) for i in np.flatnonzero(~success)],
-    )
+    stats = RolloutStats.of_episodes(
+        final_error, min_m, success, seed + np.arange(n), applied_expert / max(applied_total, 1),
+        time.monotonic() - start,
+    )  # fmt: skip
     return demos, stats
+
+
+Task = tuple[dict[str, Any], Labeller]
+"""One env of a training mixture: its keyword arguments and the expert's labels there."""
+
+
+def rollout_tasks(
+    env_id: str, tasks: list[Task], episodes: int, seed: int, **kwargs: Any
+) -> tuple[Demonstrations, RolloutStats]:
+    """:func:`rollout` over a mixture of envs: ``episodes`` split as evenly as possible
+    over ``tasks`` (the first ones take the remainder), task ``j``'s episodes seeded after
+    task ``j - 1``'s, so every episode has its own seed; one dataset and the stats of all
+    episodes."""
+    if not tasks:
+        raise ValueError("rollout: no task")
+    if episodes < len(tasks):
+        raise ValueError(f"rollout: {episodes} episodes cannot cover {len(tasks)} tasks")
+    parts, stats, start = [], [], seed
+    sizes = [episodes // len(tasks) + (j < episodes % len(tasks)) for j in range(len(tasks))]
+    for (env_kwargs, label), size in zip(tasks, sizes, strict=True):
+        d, st = rollout(env_id, env_kwargs, label, size, start, **kwargs)
+        parts.append(d)
+        stats.append(st)
+        start += size
+    demos = parts[0]
+    for d in parts[1:]:
+        demos = demos.extend(d)
+    if len(tasks) > 1:
+        demos.metadata["tasks"] = [kw for kw, _ in tasks]
+    share = sum(s.expert_share * s.episodes for s in stats) / episodes
+    seeds = [x for j, s in enumerate(stats) for x in range(sum(sizes[:j]) + seed,
+                                                          sum(sizes[:j + 1]) + seed)]  # fmt: skip
+    return demos, RolloutStats.of_episodes(
+        [e for s in stats for e in s.final_errors], [m for s in stats for m in s.min_measures],
+        [ok for s in stats for ok in s.successes], seeds, share, sum(s.wall_time_s for s in stats),
+    )  # fmt: skip
 
 
 # -- behaviour cloning -------------------------------------------------------------------
@@ -506,6 +563,10 @@ class ImitationConfig:
     """Minibatch size (small: the fit needs thousands of steps to resolve actions of 1e-3)."""
     learning_rate: float = 1e-3
     huber_delta: float = 0.01
+    tasks: list[dict[str, Any]] = field(default_factory=list)
+    """A mixture of envs to learn over: env kwargs laid over the training env's for each
+    (e.g. a task feature at several sizes); episodes are split evenly among them. Empty:
+    the training env alone."""
     fit: bool = True
     """Fit the policy to the labels before RL (false: only label the states an
     ``--init-from`` agent visits, for the behaviour-cloning steps during RL)."""
@@ -552,6 +613,10 @@ class ImitationConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
                 raise ValueError(f"imitation.{name}: must be >= 0, got {v!r}")
+        if not isinstance(self.tasks, list) or not all(isinstance(t, dict) for t in self.tasks):
+            raise ValueError(
+                f"imitation.tasks: expected a list of env-kwarg mappings, got {self.tasks!r}"
+            )
         w = self.critic_warmup
         if isinstance(w, bool) or not isinstance(w, int) or w < 0:
             raise ValueError(f"imitation.critic_warmup: must be an integer >= 0, got {w!r}")
@@ -594,16 +659,15 @@ def dagger(
     policy: BasePolicy,
     normalization: ObsNormalization | None,
     env_id: str,
-    env_kwargs: dict[str, Any],
-    label: Labeller,
+    tasks: list[Task],
     config: ImitationConfig,
     *,
     dataset: Demonstrations | None = None,
     log: Callable[[dict[str, Any]], None] | None = None,
     progress: bool = False,
 ) -> tuple[Demonstrations, list[dict[str, Any]]]:
-    """Behaviour cloning on the expert's rollouts (round 0, unless ``dataset`` is given),
-    then ``config.rounds`` DAgger rounds; trains ``policy`` in place and returns the
+    """Behaviour cloning on the expert's rollouts over ``tasks`` (round 0, unless
+    ``dataset`` is given), then ``config.rounds`` DAgger rounds; trains ``policy`` in place and returns the
     grown dataset and one record per round (rollout stats and BC losses). With
     ``config.fit`` false the policy is not fitted: the rounds only label the states it
     visits (for a behaviour-cloning term during RL on an agent that already acts)."""
@@ -620,8 +684,8 @@ def dagger(
 
     rng = np.random.default_rng(config.seed)
     if dataset is None:
-        dataset, stats = rollout(
-            env_id, env_kwargs, label, config.episodes, config.seed, round_index=0,
+        dataset, stats = rollout_tasks(
+            env_id, tasks, config.episodes, config.seed, round_index=0,
             memory=config.memory, noise_std=config.noise_std, progress=progress,
         )  # fmt: skip
         if config.drop_failed:
@@ -637,8 +701,8 @@ def dagger(
     learner = LearnerPolicy(policy, normalization)
     for k in range(1, config.rounds + 1):
         beta = float(config.beta) ** k
-        new, stats = rollout(
-            env_id, env_kwargs, label, config.episodes, config.seed + k * config.episodes,
+        new, stats = rollout_tasks(
+            env_id, tasks, config.episodes, config.seed + k * config.episodes,
             learner=learner, beta=beta, round_index=k, rng=rng, memory=config.memory,
             noise_std=config.noise_std, progress=progress,
         )  # fmt: skip
@@ -653,6 +717,19 @@ def dagger(
 
 PRIVILEGED = "privileged"
 """The expert name of :class:`training.privileged.PrivilegedRegulator` (reads the truth)."""
+
+
+def expert_tasks(env_id: str, env_kwargs: dict[str, Any], config: ImitationConfig) -> list[Task]:
+    """The training mixture of an imitation config: each of ``config.tasks`` laid over
+    ``env_kwargs`` (or the env alone), with the expert built for that env (checked:
+    ``ValueError`` naming a bad kwarg)."""
+    from training.agents import acting_env
+
+    out = []
+    for extra in config.tasks or [{}]:
+        kwargs = {**env_kwargs, **extra}
+        out.append((kwargs, expert_labeller(config.expert, acting_env(env_id, kwargs).config)))
+    return out
 
 
 def expert_labeller(name: str, config: Any) -> Labeller:

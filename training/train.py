@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import ast
 import copy
+import dataclasses
 import math
 import os
 import re
@@ -73,9 +74,9 @@ from training.imitation import (
     clean_expert_rollouts,
     dagger,
     deterministic_action,
-    expert_labeller,
+    expert_tasks,
     normalization_of,
-    rollout,
+    rollout_tasks,
 )
 from training.memory import check_memory
 from training.residual import DEFAULT_SCALE, ResidualVecEnv, ResidualWrapper, check_scale
@@ -497,28 +498,35 @@ class BCRegularizer(BaseCallback):
         return True
 
 
+IMITATION_SEED_STRIDE = 100_000
+"""Seeds between the expert episodes of consecutive training seeds (far more than a run's
+episodes: no episode is shared)."""
+
 DEMOS_FILE = "demonstrations.npz"
 """The expert dataset of a run that learned from an expert (:class:`Demonstrations`)."""
 
 
 def _imitate(
     model: BaseAlgorithm, spec: TrainSpec, run_dir: Path, run: dict[str, Any],
-    export: Callable[[BaseAlgorithm, str | Path], Path], progress: bool,
+    export: Callable[[BaseAlgorithm, str | Path], Path], progress: bool, seed: int,
     initialized: bool = False,
 ) -> Demonstrations:  # fmt: skip
     """Behaviour cloning and DAgger into ``model``'s policy before RL: the expert's
     rollouts set the observation statistics (unless the model was ``initialized`` from a
     trained agent: its own are kept), the dataset goes to ``demonstrations.npz``, the
     agent as it stands after imitation to ``imitation/`` (safe format), and each round's
-    numbers to ``run.json`` (``imitation``)."""
-    cfg = spec.imitation
-    assert cfg is not None
-    config = acting_env(spec.env_id, spec.env_kwargs).config
-    label = expert_labeller(cfg.expert, config)
+    numbers to ``run.json`` (``imitation``). The expert's episodes are the run's own:
+    ``imitation.seed + IMITATION_SEED_STRIDE * seed``, so training seeds learn from
+    different episodes."""
+    assert spec.imitation is not None
+    cfg = dataclasses.replace(
+        spec.imitation, seed=spec.imitation.seed + IMITATION_SEED_STRIDE * seed
+    )
+    tasks = expert_tasks(spec.env_id, spec.env_kwargs, cfg)
     start = time.monotonic()
-    demos, stats = rollout(
-        spec.env_id, spec.env_kwargs, label, cfg.episodes, cfg.seed, memory=cfg.memory,
-        noise_std=cfg.noise_std, progress=progress,
+    demos, stats = rollout_tasks(
+        spec.env_id, tasks, cfg.episodes, cfg.seed, memory=cfg.memory, noise_std=cfg.noise_std,
+        progress=progress,
     )  # fmt: skip
     if cfg.drop_failed:
         demos = clean_expert_rollouts(demos, stats)
@@ -544,9 +552,8 @@ def _imitate(
         )
 
     demos, _ = dagger(
-        model.policy, norm, spec.env_id, spec.env_kwargs, label, cfg, dataset=demos, log=log,
-        progress=progress,
-    )  # fmt: skip
+        model.policy, norm, spec.env_id, tasks, cfg, dataset=demos, log=log, progress=progress
+    )
     demos.save(run_dir / DEMOS_FILE)
     export(model, run_dir / "imitation")
     run["imitation"] = {
@@ -903,7 +910,9 @@ def train(
     demos = None
     if spec.imitation is not None:
         if ckpt is None:
-            demos = _imitate(model, spec, run_dir, run, export, progress, start_from is not None)
+            demos = _imitate(
+                model, spec, run_dir, run, export, progress, seed, start_from is not None
+            )
         else:
             demos = Demonstrations.load(run_dir / DEMOS_FILE)
     checkpoints = RunCheckpointCallback(
