@@ -18,7 +18,7 @@ Part 3 (``--metrics N``): every shipped agent N episodes in its own env and scen
 through both paths: the success rates, and how far float32 rounding of the other forward
 pass moves the continuous metrics.
 
-    python scripts/policy_speed.py [--agents ppo sac ppo_steering_s1] [--episodes 5] [--metrics 20]
+    python scripts/policy_speed.py [--agents ppo_v1_s1 ppo_steering_s1] [--episodes 5] [--metrics 20]
 """
 
 from __future__ import annotations
@@ -222,7 +222,7 @@ def metric_shifts(episodes: int) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--agents", nargs="+", default=["ppo", "sac", "ppo_steering_s1"],
+    p.add_argument("--agents", nargs="+", default=["ppo_v1_s1", "ppo_steering_s1"],
                    help="shipped agents (names under training/pretrained)")  # fmt: skip
     p.add_argument("--episodes", type=int, default=5)
     p.add_argument("--metrics", type=int, default=0, metavar="N",

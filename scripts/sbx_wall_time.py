@@ -1,18 +1,20 @@
-"""Does SBX's SAC (JAX) reach a shipped SAC agent's result in less wall time than SB3's?
+"""Does SBX's SAC (JAX) reach the SAC agents' result in less wall time than SB3's?
 
-Trains SBX's SAC with the shipped ``sac`` agents' config (``training/configs/sac.yml``:
+Trains SBX's SAC with the config of the ``sac`` agents (retired from training/pretrained;
+``sac`` is kept as test data in tests/data/agents) (``training/configs/sac.yml``:
 CMGSlew-v0, yaw offsets, 4 native batched envs, observations normalized, 128x128, one
 gradient step per env step), the env built as ``cmg-gym train`` builds it. Every
 ``--eval-every`` steps the model is exported to the safe format (``training.sbx``) and
 evaluated on the training's fixed evaluation set (16 episodes from seed 10000, as
 ``summary.json``'s ``final_eval_success_rate``) and on the paper's slew (the agents'
 target: within 1 deg, at rest, ``min m > 0.1``), through the compiled path. Stops when
-both are met (the shipped ``sac``/``sac_s1`` result) or at ``--max-minutes``. Prints and
+both are met (the ``sac``/``sac_s1`` result, docs/training.md) or at ``--max-minutes``.
+Prints and
 writes (``--json``) each evaluation with the training wall time so far (the evaluations'
 own time excluded) and the steps per second.
 
 ``--sb3`` trains SB3's SAC the same way instead, for a throughput figure under the same
-machine load (the shipped runs' wall times were measured under other loads).
+machine load (the SAC agents' wall times were measured under other loads).
 
     python scripts/sbx_wall_time.py [--seed 1] [--max-minutes 35] [--json PATH] [--sb3]
 """

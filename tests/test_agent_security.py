@@ -32,6 +32,9 @@ from training.inference import rounding_bound
 from training.residual import ResidualPolicy, combine
 from training.vec_env import SB3VecEnv
 
+TEST_AGENTS = Path(__file__).parent / "data" / "agents"
+"""Retired agents kept as test data (CMGSlew-v0: SAC, TD3, residual SAC), with a manifest."""
+
 ENV_ID = "CMGSlew-v0"
 ENV_KWARGS = {"scenario": "paper_yaw_offset", "horizon": 20.0}
 CONFIG = SlewConfig(**ENV_KWARGS)
@@ -118,12 +121,14 @@ def test_residual_agent_adds_its_base_policy(tmp_path):
     np.testing.assert_array_equal(got, combine(a_base, a_rl, 0.05))
 
 
-def test_shipped_agents_are_safe_and_match_their_manifest():
-    agents = shipped_agents()
+@pytest.mark.parametrize("root", [PRETRAINED_DIR, TEST_AGENTS], ids=["shipped", "test agents"])
+def test_shipped_agents_are_safe_and_match_their_manifest(root):
+    agents = shipped_agents(root)
     names = {p.name for p in agents}
-    v0 = {"ppo", "ppo_gamma995", "sac", "sac_residual", "sac_s1", "td3"}
-    assert v0 <= names and "ppo_v1_s0" in names
-    listed = json.loads((PRETRAINED_DIR / "MANIFEST.json").read_text())["files"]
+    # the retired CMGSlew-v0 agents kept as test data: every algorithm and a residual agent
+    v0 = {"sac", "sac_residual", "td3"} if root == TEST_AGENTS else set()
+    assert v0 <= names and (root == TEST_AGENTS or "ppo_v1_s0" in names)
+    listed = json.loads((root / "MANIFEST.json").read_text())["files"]
     obs_size = {"CMGSlew-v0": 18, "CMGSlew-v1": 32, "CMGSteering-v0": 45}
     for path in agents:
         assert verify_manifest(path)
@@ -266,7 +271,7 @@ def test_cli_trust_flag_warns(agent, tmp_path, capsys):
 def shipped_copy(tmp_path) -> Path:
     root = tmp_path / "pretrained"
     root.mkdir()
-    shutil.copytree(PRETRAINED_DIR / "td3", root / "td3")
+    shutil.copytree(TEST_AGENTS / "td3", root / "td3")
     write_manifest(root)
     assert load_policy(root / "td3", SlewConfig(scenario="paper"))
     return root
@@ -286,7 +291,7 @@ def test_manifest_missing_or_unlisted_files(shipped_copy):
     (shipped_copy / "td3" / "summary.json").unlink()
     with pytest.raises(ValueError, match="summary.json is listed in MANIFEST.json but missing"):
         load_policy(shipped_copy / "td3", None)
-    shutil.copytree(PRETRAINED_DIR / "sac", shipped_copy / "sac")
+    shutil.copytree(TEST_AGENTS / "sac", shipped_copy / "sac")
     with pytest.raises(ValueError, match="sac is not listed in"):
         load_policy(shipped_copy / "sac", None)
 

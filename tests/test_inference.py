@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import json
+from pathlib import Path
 
 import numpy as np
 import onnx
@@ -100,7 +101,8 @@ def assert_rounding_close(
 # -- every shipped agent ---------------------------------------------------------------------
 
 
-AGENTS = shipped_agents()
+AGENTS = shipped_agents() + shipped_agents(Path(__file__).parent / "data" / "agents")
+"""The shipped agents and the retired ones kept as test data (SAC, TD3, residual SAC)."""
 
 
 @pytest.fixture(scope="module", params=AGENTS, ids=[p.name for p in AGENTS])

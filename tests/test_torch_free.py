@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from baselines.evaluation import evaluate
-from training.agents import PRETRAINED_DIR, load_policy, shipped_agents
+from training.agents import load_policy, shipped_agents
 
 ROOT = Path(__file__).resolve().parents[1]
 BLOCKED = ("torch", "stable_baselines3", "sb3_contrib", "rl_zoo3")
@@ -80,7 +80,7 @@ def test_every_shipped_agent_loads_and_acts_without_torch(tmp_path):
 
 
 def test_cli_evaluates_a_residual_agent_and_exports_onnx_without_torch(tmp_path):
-    agent = PRETRAINED_DIR / "sac_residual"
+    agent = Path(__file__).parent / "data" / "agents" / "sac_residual"
     result, onnx = tmp_path / "eval.json", tmp_path / "agent.onnx"
     proc = run_without_torch(f"""
         from cmg_gym.cli import main

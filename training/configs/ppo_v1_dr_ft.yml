@@ -6,7 +6,8 @@
 # from scratch under the same randomization, PPO never learned to come to rest (0-6%
 # success in 20 M steps, docs/training.md). Shipped as ppo_v1_dr_s<S>:
 #   cmg-gym train --algo ppo --config training/configs/ppo_v1_dr_ft.yml \
-#     --init-from training/pretrained/ppo_v1_nr_s<S> --seed <S> --max-minutes 28
+#     --init-from <a ppo_v1_nr.yml run of seed S> --seed <S> --max-minutes 28
+# (the ppo_v1_nr_s* and ppo_v1_dr_s* agents are retired: docs/training.md)
 CMGSlew-v1:
   n_timesteps: !!float 8e6
   policy: MlpPolicy
