@@ -117,6 +117,26 @@ def test_a_steering_agent_acts_in_its_own_env(tmp_path):
     assert report["policies"]["steer"]["kind"] == "agent"
 
 
+def test_an_agent_trained_over_task_features_acts_in_each_levels_env(tmp_path):
+    """A student trained over faults and other families' features is evaluated at every
+    family level in that level's env, as the classical policies are (not refused for the
+    features it was trained over, and not left with them at the nominal level)."""
+    agent = tmp_path / "student"
+    agent.mkdir()
+    trained = {"scenario": "paper_yaw_offset", "max_yaw_offset_deg": 120.0,
+               "fault": {"probability": 1.0, "time_min": 0.0, "time_max": 150.0}}  # fmt: skip
+    model = PPO("MlpPolicy", gym.make("CMGSlew-v1", **trained), seed=0, device="cpu")
+    model_exporter("ppo", "CMGSlew-v1", trained, None, None)(model, agent)
+    report = benchmark(
+        ["sensing", "fault"], [str(agent)], classical=("gsr",), agents=False, episodes=2,
+        out=None, progress=False,
+    )  # fmt: skip
+    rows = {(r["family"], r["level"]): r for r in report["results"] if r["policy"] == "student"}
+    assert all(r["status"] == "ok" for r in rows.values()), [r["error"] for r in rows.values()]
+    assert "fault" not in rows[("sensing", 0.0)]["env_kwargs"]
+    assert rows[("fault", 30.0)]["env_kwargs"]["fault"]["time_min"] == 120.0
+
+
 def test_bad_family_or_policy_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match=r"family: unknown \['nope'\]; known: model_uncertainty"):
         benchmark(["nope"], agents=False, out=None, progress=False)

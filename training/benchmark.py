@@ -16,10 +16,12 @@ Each policy acts in its own env id with the family's env kwargs and reset option
   do not depend on the env version, only the rewards do;
 * a trained agent in the env id it records (``CMGSlew-v0``, ``CMGSlew-v1``, or
   ``CMGSteering-v0`` for a steering agent), with its training env kwargs and the
-  family's on top. ``load_policy`` refuses an agent in another env than it was trained
-  in; here it may differ in exactly the kwargs the family sets (task features, the
-  horizon, the scenario's parameters) and in the success rule
-  (:data:`PROTOCOL_KWARGS`, reset to the env's defaults so every policy is scored
+  family's on top, but for the task features and scenario parameters it was trained
+  over (:data:`TRAINED_OVER_KWARGS`: a level's env is the family's, as for the
+  classical policies). ``load_policy`` refuses an agent in another env than it was
+  trained in; here it may differ in exactly the kwargs the family sets (task features,
+  the horizon, the scenario's parameters), those it was trained over, and the success
+  rule (:data:`PROTOCOL_KWARGS`, reset to the env's defaults so every policy is scored
   alike);
 * any other ``Policy`` (SB3's ``predict``) through a :class:`PolicySpec`.
 
@@ -202,7 +204,11 @@ def agent_spec(
     # what an agent was trained over (task features it was randomized on, the scenario's
     # parameters) is not what it is: each level's env is the family's, as for every policy
     trained_over = {k for k in kwargs if k in TRAINED_OVER_KWARGS}
-    base = {k: v for k, v in kwargs.items() if k != "scenario" and k not in dropped}
+    base = {
+        k: v
+        for k, v in kwargs.items()
+        if k != "scenario" and k not in dropped and k not in trained_over
+    }
 
     def build(family: Family, level: float, config: Any) -> Policy:
         allowed = set(family.kwargs(level)) | dropped | trained_over

@@ -340,11 +340,13 @@ def report_text(
         "controllers track the paper's slew re-planned (Eq. 8) for the maneuver time. No "
         "policy is told what a task feature draws: the classical laws steer all four gimbals "
         "even when one is stuck, except `pinv_fdi`, which detects a stuck gimbal from its "
-        "observations and steers with the other three. Each agent acts in the env it was "
-        "trained in, with the family's env kwargs on top; the agents were trained on the "
-        "nominal task, except `ppo_v1_dr_*` (domain randomization over the model, sensing, "
-        "disturbance and actuator families, `training/configs/ppo_v1_dr.yml`; never a "
-        "fault).",
+        "observations and steers with the other three. Each agent acts in the env id it was "
+        "trained in, at each level in the family's env (its own reward kwargs kept; the task "
+        "features it was trained over are not carried over). The agents were trained on the "
+        "nominal task, except `ppo_families_student_*`: the privileged teacher's students "
+        "(`training/configs/ppo_families_student.yml`), trained over a mixture of the "
+        "families' features by DAgger from a regulator that knows each episode's truth, "
+        "acting on observations only (with their last four).",
         "",
         "| policy | kind | env | what | wall (s) |",
         "|---|---|---|---|---|",
@@ -400,7 +402,8 @@ def protocol_text(report: dict[str, Any]) -> list[str]:
         "(rad^2/s), mean; and the wall time. A method that raises on a level scores 0% there.",
         "- **Command**: a trained agent in the safe format (an agent directory with "
         "`agent.json`, e.g. from `cmg-gym train`): `cmg-gym benchmark --policy PATH` (it acts "
-        "in the env id and env kwargs it records, the family's kwargs on top; "
+        "in the env id and env kwargs it records, the family's kwargs on top and without the "
+        "task features it was trained over; "
         "`CMGSteering-v0` agents included). Any other controller: a Python object with "
         "SB3's `predict(observation, state=None, episode_start=None, deterministic=True)`, "
         'through `training.benchmark.benchmark(policies=[PolicySpec(name, "custom", '

@@ -8,13 +8,19 @@ SB3 policy:
 * :func:`rollout` runs a batch of episodes of a cmg-gym env in which, each step, the
   expert labels the observed state (the action it would take) and either the expert or a
   learner acts (DAgger's mixture: the expert with probability ``beta``);
+  :func:`rollout_tasks` does so over a mixture of envs;
 * :class:`Demonstrations` holds the labelled transitions as plain arrays and reads and
   writes them as ``.npz`` (:data:`DATASET_FORMAT`, documented in docs/training.md);
 * :func:`behaviour_cloning` fits the deterministic action of an SB3 policy to the
-  labels (a weighted mean squared error, see :func:`bc_weights`);
+  labels (Huber loss, the observations normalized by :func:`normalization_of`);
 * :func:`dagger` alternates the two: behaviour cloning on expert rollouts, then rounds in
   which the learner acts, the expert labels the states the learner visits, and the
   dataset grows (Ross, Gordon & Bagnell 2011).
+
+The experts are classical policies on the observations (:func:`policy_labeller`) or the
+privileged teacher on the episode's truth (:mod:`training.privileged`);
+:class:`ImitationConfig` is a training config's ``imitation`` section, which
+:func:`training.train.train` runs before RL.
 
 Why written here and not taken from the ``imitation`` library (HumanCompatibleAI, whose
 ``algorithms/bc.py`` and ``dagger.py`` this follows: plain transition arrays, a trainer
