@@ -1,0 +1,53 @@
+CMGSlew-v1:
+  n_timesteps: 0
+  policy: MlpPolicy
+  n_envs: 32
+  normalize: dict(norm_obs=True, norm_reward=True)
+  n_steps: 256
+  batch_size: 2048
+  policy_kwargs: dict(net_arch=dict(pi=[256, 256], vf=[64, 64]), log_std_init=-3.5)
+  memory: history
+  imitation:
+    expert: privileged
+    episodes: 176
+    rounds: 10
+    beta: 0.6
+    epochs: 5
+    tasks:
+    - {}
+    - max_yaw_offset_deg: 120.0
+    - fault:
+        probability: 1.0
+        time_min: 0.0
+        time_max: 150.0
+    - disturbance:
+        constant_torque: 1.0
+        gravity_gradient_rate: 0.0011
+    - disturbance:
+        constant_torque: 2.0
+        gravity_gradient_rate: 0.0011
+    - disturbance:
+        constant_torque: 3.0
+        gravity_gradient_rate: 0.0011
+    - model_uncertainty:
+        inertia: 0.5
+        wheel_momentum: 0.125
+        pyramid_angle_deg: 5.0
+    - actuator:
+        lag_time_constant: 1.0
+        max_gimbal_acceleration: 0.5
+        rate_noise: 0.002
+    - sensing:
+        attitude_noise_deg: 0.05
+        attitude_bias_deg: 0.5
+        rate_noise: 5.0e-05
+        rate_bias: 1.0e-05
+    - sensing:
+        attitude_noise_deg: 0.075
+        attitude_bias_deg: 0.75
+        rate_noise: 7.5e-05
+        rate_bias: 1.5e-05
+    - horizon: 150.0
+  env_kwargs:
+    scenario: paper_yaw_offset
+    max_yaw_offset_deg: 20.0
