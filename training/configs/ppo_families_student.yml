@@ -6,6 +6,9 @@
 # Behaviour cloning on the teacher's rollouts, then DAgger rounds, over a mixture of the
 # families (imitation.tasks, 16 episodes of each per round; a 150 s horizon for the
 # agile family's first level, where the teacher still succeeds); no RL (n_timesteps 0).
+# Disturbances of 1.5 and 2.5 N m beside 1, 2 and 3: without them (11 tasks, 176 episodes
+# per round) a seed succeeded in 88% of episodes at 2 N m, with them 98% (our seeds 7000 + i;
+# docs/training.md); 10 fitting epochs instead of 5 made it worse (82%).
 #   cmg-gym train --algo ppo --config training/configs/ppo_families_student.yml --seed <S>
 # The imitation and memory keys are cmg-gym's: RL Zoo does not run this file.
 CMGSlew-v1:
@@ -19,7 +22,7 @@ CMGSlew-v1:
   memory: history
   imitation:
     expert: privileged
-    episodes: 176
+    episodes: 208
     rounds: 10
     beta: 0.6
     epochs: 5
@@ -28,7 +31,9 @@ CMGSlew-v1:
       - {max_yaw_offset_deg: 120.0}
       - {fault: {probability: 1.0, time_min: 0.0, time_max: 150.0}}
       - {disturbance: {constant_torque: 1.0, gravity_gradient_rate: 0.0011}}
+      - {disturbance: {constant_torque: 1.5, gravity_gradient_rate: 0.0011}}
       - {disturbance: {constant_torque: 2.0, gravity_gradient_rate: 0.0011}}
+      - {disturbance: {constant_torque: 2.5, gravity_gradient_rate: 0.0011}}
       - {disturbance: {constant_torque: 3.0, gravity_gradient_rate: 0.0011}}
       - {model_uncertainty: {inertia: 0.5, wheel_momentum: 0.125, pyramid_angle_deg: 5.0}}
       - {actuator: {lag_time_constant: 1.0, max_gimbal_acceleration: 0.5, rate_noise: 0.002}}
