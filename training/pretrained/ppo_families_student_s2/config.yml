@@ -9,7 +9,7 @@ CMGSlew-v1:
   memory: history
   imitation:
     expert: privileged
-    episodes: 176
+    episodes: 208
     rounds: 10
     beta: 0.6
     epochs: 5
@@ -24,7 +24,13 @@ CMGSlew-v1:
         constant_torque: 1.0
         gravity_gradient_rate: 0.0011
     - disturbance:
+        constant_torque: 1.5
+        gravity_gradient_rate: 0.0011
+    - disturbance:
         constant_torque: 2.0
+        gravity_gradient_rate: 0.0011
+    - disturbance:
+        constant_torque: 2.5
         gravity_gradient_rate: 0.0011
     - disturbance:
         constant_torque: 3.0
