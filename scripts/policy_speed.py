@@ -18,7 +18,7 @@ Part 3 (``--metrics N``): every shipped agent N episodes in its own env and scen
 through both paths: the success rates, and how far float32 rounding of the other forward
 pass moves the continuous metrics.
 
-    python scripts/policy_speed.py [--agents ppo_v1_s1 ppo_steering_s1] [--episodes 5] [--metrics 20]
+    python scripts/policy_speed.py [--agents ppo_v1_s1 tests/data/agents/sac] [--episodes 5] [--metrics 20]
 """
 
 from __future__ import annotations
@@ -39,6 +39,7 @@ from baselines.evaluation import evaluate
 from training.agent_format import POLICY_CLASSES, ObsNormalization, export_agent, read_agent
 from training.agents import PRETRAINED_DIR, load_policy
 from training.inference import ActorSpec, rounding_bound
+from training.memory import MemoryPolicy
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -122,20 +123,29 @@ def step_table(agents: dict[str, Path]) -> None:
           f"{'compiled':>9s}  {'SB3/compiled':>12s}  max |numpy - compiled| / rounding")  # fmt: skip
     for name, path in agents.items():
         compiled = load_policy(path)
-        agent = getattr(compiled, "agent", compiled)  # a residual agent: its network alone
+        # a memory agent (MemoryPolicy): the compiled side is timed with its memory, on the
+        # env's observations, as a user calls it; SB3 and numpy get the network's input
+        memory = compiled.memory if isinstance(compiled, MemoryPolicy) else None
+        agent = compiled.inner if memory is not None else compiled
+        agent = getattr(agent, "agent", agent)  # a residual agent: its network alone
         sb3, numpy_path = SB3Predict(path), NumpyPredict(agent.actor.spec, agent.normalization)
         space = agent.metadata.observation_space
+        width = space.shape[0] // (memory.slots if memory is not None else 1)
         widths = "x".join(str(lay.weight.shape[1]) for lay in agent.actor.spec.layers[:-1])
-        arch = f"{agent.metadata.algo} {widths}"
+        arch = f"{agent.metadata.algo} {widths}" + (f" +{memory.kind}" if memory else "")
         for batch in (1, 20):
-            obs = np.random.default_rng(1).uniform(space.low, space.high, (batch, *space.shape))
-            obs = obs.astype(np.float32)
-            one = obs[0] if batch == 1 else obs
-            calls = 400 if batch == 1 else 100
-            t_sb3, t_np, t_c = (
-                per_call_us(lambda f=policy.predict, o=one: f(o), k * calls)
-                for policy, k in ((sb3, 1), (numpy_path, 4), (agent, 4))
+            raw = np.random.default_rng(1).uniform(
+                space.low[:width], space.high[:width], (batch, width)
             )
+            raw = raw.astype(np.float32)
+            obs = raw if memory is None else memory.input(memory.start(raw))
+            one, raw_one = (obs[0], raw[0]) if batch == 1 else (obs, raw)
+            calls = 400 if batch == 1 else 100
+            t_sb3, t_np = (
+                per_call_us(lambda f=policy.predict, o=one: f(o), k * calls)
+                for policy, k in ((sb3, 1), (numpy_path, 4))
+            )
+            t_c = per_call_us(lambda f=compiled.predict, o=raw_one: f(o), 4 * calls)
             diff = np.abs(numpy_path.predict(obs)[0] - agent.predict(obs)[0])
             worst = float(np.max(diff / rounding_bound(agent.actor, obs)))
             print(f"  {name:18s} {arch:16s} {batch:5d} {t_sb3:8.1f} {t_np:8.1f} {t_c:9.2f}  "
@@ -181,6 +191,8 @@ def _with_base(compiled: Any, path: Path) -> Any:
     """SB3's policy in the place of the compiled one (inside the residual policy if any)."""
     from training.residual_policy import ResidualPolicy
 
+    if isinstance(compiled, MemoryPolicy):  # the same memory around SB3's network
+        return MemoryPolicy(_with_base(compiled.inner, path), compiled.memory.kind)
     sb3 = SB3Predict(path)
     if isinstance(compiled, ResidualPolicy):
         return ResidualPolicy(compiled.base, sb3, compiled.scale)
@@ -222,14 +234,17 @@ def metric_shifts(episodes: int) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--agents", nargs="+", default=["ppo_v1_s1", "ppo_steering_s1"],
-                   help="shipped agents (names under training/pretrained)")  # fmt: skip
+    p.add_argument("--agents", nargs="+",
+                   default=["ppo_v1_s1", "ppo_steering_s1", "ppo_families_student_s1"],
+                   help="shipped agents (names under training/pretrained) or agent directories")  # fmt: skip
     p.add_argument("--episodes", type=int, default=5)
     p.add_argument("--metrics", type=int, default=0, metavar="N",
                    help="also evaluate every shipped agent N episodes both ways")  # fmt: skip
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    agents = {name: PRETRAINED_DIR / name for name in args.agents}
+    agents = {
+        Path(n).name: Path(n) if Path(n).is_dir() else PRETRAINED_DIR / n for n in args.agents
+    }
     with tempfile.TemporaryDirectory() as tmp:
         step_table({**agents, "sac 256x256": default_size_sac(Path(tmp) / "sac256")})
     evaluation_split(agents, args.episodes)
