@@ -29,6 +29,7 @@ from training.agents import (
     trained_env,
 )
 from training.inference import rounding_bound
+from training.memory import Memory
 from training.residual import ResidualPolicy, combine
 from training.vec_env import SB3VecEnv
 
@@ -137,7 +138,9 @@ def test_shipped_agents_are_safe_and_match_their_manifest(root):
         meta, _, norm = load_agent(path)
         if path.name in v0:
             assert meta.env_id == ENV_ID and meta.env_kwargs["scenario"] == "paper_yaw_offset"
-        assert norm is not None and norm.mean.shape == (obs_size[meta.env_id],)
+        # a memory agent's network (and its statistics) sees the memory's slots of observations
+        slots = Memory(meta.memory).slots if meta.memory else 1
+        assert norm is not None and norm.mean.shape == (slots * obs_size[meta.env_id],)
         summary = json.loads((path / "summary.json").read_text())
         run = json.loads((path / "run.json").read_text())
         assert summary["env_id"] == meta.env_id == run["env_id"]
