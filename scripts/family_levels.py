@@ -2,9 +2,9 @@
 
 ``cmg-gym benchmark --policy DIR`` runs every classical policy beside an agent on the
 benchmark's held-out seeds; this is the quick loop for tuning a student on other seeds:
-each agent acts at each ``FAMILY:LEVEL`` in the family's env (its scenario, base kwargs
-and reset options, as the benchmark builds them), episode ``i`` seeded ``--seed + i``, and
-one markdown row of success rates per agent is printed::
+each agent runs the benchmark's job (``training.benchmark.run_level``) at each
+``FAMILY:LEVEL``, episode ``i`` seeded ``--seed + i``, and one markdown row of success
+rates per agent is printed::
 
     .venv/bin/python scripts/family_levels.py runs/fam3_s0 training/pretrained/ppo_families_student_s1 \\
         --seed 7000 --episodes 40 --json out.json
@@ -52,24 +52,20 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     levels = args.level or [_level(x) for x in DEFAULT_LEVELS]
 
-    from baselines.evaluation import evaluate
     from baselines.families import FAMILIES
-    from training.agents import load_policy
+    from training.benchmark import agent_spec, run_level
 
-    results: dict[str, dict[str, dict[str, float]]] = {}
+    results: dict[str, dict[str, dict]] = {}
     for agent in args.agents:
-        # the benchmark's rule: the agent acts in the family's env, whatever task features
-        # it was trained over (training.benchmark.TRAINED_OVER_KWARGS)
-        policy = load_policy(agent, allow_env_mismatch=True)
+        # the benchmark's own job: the agent in its env id, at each level with the family's
+        # env kwargs whatever task features it was trained over (agent_spec)
+        spec = agent_spec(agent)
         row = results.setdefault(agent, {})
         for fam, level in levels:
-            family = FAMILIES[fam]
-            options = family.options(level, args.episodes) if family.options else None
-            r = evaluate(
-                policy, family.scenario, args.episodes, args.seed, env_kwargs=family.kwargs(level),
-                progress=False, options=options, env_id="CMGSlew-v1",
-            )  # fmt: skip
-            row[f"{fam}:{level:g}"] = r.aggregate
+            entry = run_level(spec, FAMILIES[fam], level, args.episodes, args.seed)
+            if entry["status"] != "ok":
+                raise SystemExit(f"{agent} at {fam} {level:g}: {entry['error']}")
+            row[f"{fam}:{level:g}"] = entry["aggregate"]
     print(f"success (%), {args.episodes} episodes per level seeded {args.seed} + i")
     print("| agent | " + " | ".join(f"{f} {lv:g}" for f, lv in levels) + " |")
     print("|---|" + "---|" * len(levels))
