@@ -17,6 +17,7 @@ import argparse
 import sys
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -25,7 +26,7 @@ import baselines  # noqa: E402,F401  (registers CMGSteering-v0)
 from baselines.evaluation import evaluate  # noqa: E402
 from baselines.policies import make_policy  # noqa: E402
 from baselines.steering_env import SteeringLaw  # noqa: E402
-from cmg_gym.config import SlewConfigV1, make_config  # noqa: E402
+from cmg_gym.config import SlewConfigV1  # noqa: E402
 from cmg_gym.layout import OBS_V1  # noqa: E402
 
 KEYS = (
@@ -44,14 +45,13 @@ class ReferenceNullMotion:
         self.law = law
 
     def predict(self, obs, state=None, episode_start=None, deterministic=True):
-        obs = np.asarray(obs, dtype=np.float64)
-        v1 = obs[:, :32].astype(np.float32)
+        v1 = np.asarray(obs, dtype=np.float32)[:, : OBS_V1.size]  # the steering obs starts so
         action, _ = self.reference.predict(v1, episode_start=episode_start, deterministic=True)
         rates = np.asarray(action, dtype=np.float64) * self.law.max_rate
-        n_hat = obs[:, 32:36]
-        offset = obs[:, OBS_V1.gimbal_offset] * np.pi
-        base = -self.law.return_gain * np.sum(n_hat * offset, axis=-1)
-        a = (np.sum(n_hat * rates, axis=-1) - base) / self.law.max_null_rate
+        # the env's own command at this state: n_hat and its Eq. (19) home term
+        command = self.law.command(v1)
+        along = np.sum(command.null_vector * rates, axis=-1)
+        a = (along - command.base) / self.law.max_null_rate
         return np.clip(a, -1.0, 1.0)[:, None].astype(np.float32), None
 
 
@@ -69,8 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--seed", type=int, default=7000)
     args = p.parse_args(argv)
-    config = make_config(SlewConfigV1, {"scenario": "random"})
-    law = SteeringLaw(config, max_null_rate=0.5, return_gain=0.2)  # CMGSteering-v0's defaults
+    law = gym.make("CMGSteering-v0").unwrapped.law  # the env's law, with its defaults
+    config = law.config
     rows = []
     for policy, env_id in (
         (ReferenceNullMotion(config, law), "CMGSteering-v0"),
