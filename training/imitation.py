@@ -605,12 +605,12 @@ class ImitationConfig:
             raise ValueError(
                 f"imitation.expert: expected one of {', '.join(experts)}, got {self.expert!r}"
             )
-        for name in ("episodes", "epochs", "batch_size", "bc_steps"):
+        counts = {"episodes": 1, "epochs": 1, "batch_size": 1, "bc_steps": 1, "rounds": 0,
+                  "critic_warmup": 0}  # fmt: skip
+        for name, low in counts.items():
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"imitation.{name}: must be an integer >= 1, got {v!r}")
-        if isinstance(self.rounds, bool) or not isinstance(self.rounds, int) or self.rounds < 0:
-            raise ValueError(f"imitation.rounds: must be an integer >= 0, got {self.rounds!r}")
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise ValueError(f"imitation.{name}: must be an integer >= {low}, got {v!r}")
         for name in ("beta", "bc_decay"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
@@ -623,13 +623,10 @@ class ImitationConfig:
             raise ValueError(
                 f"imitation.tasks: expected a list of env-kwarg mappings, got {self.tasks!r}"
             )
-        w = self.critic_warmup
-        if isinstance(w, bool) or not isinstance(w, int) or w < 0:
-            raise ValueError(f"imitation.critic_warmup: must be an integer >= 0, got {w!r}")
-        if not (isinstance(self.learning_rate, (int, float)) and self.learning_rate > 0):
-            raise ValueError(f"imitation.learning_rate: must be > 0, got {self.learning_rate!r}")
-        if not (isinstance(self.huber_delta, (int, float)) and self.huber_delta > 0):
-            raise ValueError(f"imitation.huber_delta: must be > 0, got {self.huber_delta!r}")
+        for name in ("learning_rate", "huber_delta"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v > 0):
+                raise ValueError(f"imitation.{name}: must be > 0, got {v!r}")
 
     @classmethod
     def from_dict(cls, data: Any) -> ImitationConfig:
