@@ -3,7 +3,7 @@
 Each :class:`Family` is a documented, seeded task with one difficulty parameter: the
 env keyword arguments (task features of :mod:`cmg_gym.tasks`, horizon) and reset
 options of each difficulty level, on one base scenario. ``cmg-gym benchmark``
-(:mod:`training.benchmark`) sweeps every policy over every family's levels. Level 0
+(:mod:`training.evaluation.benchmark`) sweeps every policy over every family's levels. Level 0
 of each family is the nominal task.
 
 The families, and the fair classical opponents built for each

@@ -13,6 +13,7 @@ import argparse
 import sys
 from importlib.metadata import entry_points
 
+from cmg_gym import __version__
 from cmg_gym.io import write_json  # noqa: F401  (re-exported: cmg_gym.cli.write_json)
 
 EXTRA_HINTS = {
@@ -42,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="cmg-gym",
         description="CMG spacecraft steering: env benchmarks, the paper's controller, RL agents.",
     )
+    parser.add_argument("--version", action="version", version=f"cmg-gym {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for ep in sorted(entry_points(group="cmg_gym.commands"), key=lambda e: e.name):

@@ -154,7 +154,7 @@ class CMGSlewEnv(ConfigProperties, gym.Env):
     ``gymnasium.make_vec("CMGSlew-v0", num_envs=N)`` returns
     :class:`cmg_gym.vector_env.CMGSlewVectorEnv`, which steps all N spacecraft in one
     compiled call over the same kernel; sub-env ``i`` reset with ``seed + i``
-    reproduces this env reset with that seed. ``training.vec_env.SB3VecEnv`` adapts
+    reproduces this env reset with that seed. ``training.learning.vec_env.SB3VecEnv`` adapts
     it to Stable-Baselines3.
 
     ## Version History

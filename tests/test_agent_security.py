@@ -18,8 +18,9 @@ from stable_baselines3.common.vec_env import VecNormalize
 from baselines.evaluation import evaluate
 from cmg_gym.cli import main
 from cmg_gym.config import SlewConfig
-from training.agent_format import ALGOS, model_exporter, verify_manifest, write_manifest
-from training.agents import (
+from training.agents.format import ALGOS, model_exporter, verify_manifest, write_manifest
+from training.agents.inference import rounding_bound
+from training.agents.loading import (
     PRETRAINED_DIR,
     EnvMismatchWarning,
     UnsafeAgentWarning,
@@ -28,10 +29,9 @@ from training.agents import (
     shipped_agents,
     trained_env,
 )
-from training.inference import rounding_bound
-from training.memory import Memory
-from training.residual import ResidualPolicy, combine
-from training.vec_env import SB3VecEnv
+from training.agents.memory import Memory
+from training.learning.residual import ResidualPolicy, combine
+from training.learning.vec_env import SB3VecEnv
 
 TEST_AGENTS = Path(__file__).parent / "data" / "agents"
 """Retired agents kept as test data (CMGSlew-v0: SAC, TD3, residual SAC), with a manifest."""
@@ -96,7 +96,7 @@ def test_safe_agent_acts_as_the_sb3_model(tmp_path, algo):
     expected = np.clip(expected, -1, 1)
     safe = load_policy(tmp_path / algo, CONFIG)
     got, _ = safe.predict(obs)
-    # Another forward pass (training.inference): equal to float32 rounding (test_inference.py)
+    # Another forward pass (training.agents.inference): equal to float32 rounding (test_inference.py)
     assert np.all(np.abs(got - expected) <= rounding_bound(safe.actor, obs))
     assert not safe.metadata.trusted and safe.metadata.num_timesteps == model.num_timesteps
     one, _ = safe.predict(obs[0])

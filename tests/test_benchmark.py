@@ -14,8 +14,8 @@ from baselines.families import CLASSICAL, FAMILIES
 from baselines.policies import make_policy
 from cmg_gym.cli import main
 from cmg_gym.config import SlewConfigV1, make_config
-from training.agent_format import model_exporter
-from training.benchmark import (
+from training.agents.format import model_exporter
+from training.evaluation.benchmark import (
     DEFAULT_SEED,
     METRICS,
     _policies,
@@ -261,7 +261,7 @@ def test_levels_no_policy_solves():
 
 
 def test_plot_lines_group_agents_by_seed_but_not_classical_policies():
-    from training.benchmark_plots import seed_groups
+    from training.evaluation.plots import seed_groups
 
     names = ["pinv", "ppo_v1_s0", "sac", "ppo_v1_s1", "sac_s1", "sac_residual", "reference_s1"]
     kinds = {n: "agent" for n in names} | {"pinv": "classical", "reference_s1": "classical"}

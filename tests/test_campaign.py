@@ -19,8 +19,8 @@ from baselines.families import FAMILIES
 from baselines.policies import make_policy
 from cmg_gym.cli import main
 from cmg_gym.config import SlewConfigV1, make_config
-from training.agents import load_policy, shipped_agents
-from training.benchmark import PolicySpec, benchmark, run_level
+from training.agents.loading import load_policy, shipped_agents
+from training.evaluation.benchmark import PolicySpec, benchmark, run_level
 
 AGENT = next(p for p in shipped_agents() if p.name == "ppo_v1_s0")
 CONFIG = make_config(SlewConfigV1, {"scenario": "paper"})

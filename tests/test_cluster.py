@@ -20,10 +20,10 @@ from stable_baselines3.common.callbacks import BaseCallback
 from baselines.families import classical_policy
 from cmg_gym.cli import main
 from cmg_gym.io import jsonable
-from training.agents import shipped_agents
-from training.benchmark import PolicySpec, benchmark
-from training.cluster import seed_run_dirs, train_seeds
-from training.train import latest_checkpoint
+from training.agents.loading import shipped_agents
+from training.evaluation.benchmark import PolicySpec, benchmark
+from training.learning.cluster import seed_run_dirs, train_seeds
+from training.learning.train import latest_checkpoint
 
 TWO = ("sensing", "yaw_offset")
 # 8 episodes in chunks of 3, 3 and 2: an agent's numbers depend on the chunking, so this

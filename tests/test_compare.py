@@ -9,10 +9,10 @@ import pytest
 from stable_baselines3 import PPO
 
 from baselines.policies import POLICY_NAMES
-from training.agent_format import model_exporter
-from training.agents import EnvMismatchWarning
-from training.compare import SCENARIOS, compare
-from training.vec_env import SB3VecEnv
+from training.agents.format import model_exporter
+from training.agents.loading import EnvMismatchWarning
+from training.evaluation.compare import SCENARIOS, compare
+from training.learning.vec_env import SB3VecEnv
 
 
 def _untrained_agent(path, **env_kwargs):
@@ -76,7 +76,7 @@ def test_compare_lists_agents_trained_in_other_reward_settings(tmp_path):
 def test_seed_spread_groups_seeds_and_reports_the_iqm():
     from scipy import stats
 
-    from training.compare import seed_spread
+    from training.evaluation.compare import seed_spread
 
     rng = np.random.default_rng(0)
     per_episode = {}

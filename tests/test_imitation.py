@@ -15,8 +15,9 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecMonitor
 
 from baselines.evaluation import evaluate
-from training.agents import acting_env, load_policy
-from training.imitation import (
+from training.agents.loading import acting_env, load_policy
+from training.agents.memory import HISTORY_LENGTH, Memory, MemoryPolicy
+from training.learning.imitation import (
     Demonstrations,
     ImitationConfig,
     LearnerPolicy,
@@ -28,9 +29,8 @@ from training.imitation import (
     rollout,
     rollout_tasks,
 )
-from training.memory import HISTORY_LENGTH, Memory, MemoryPolicy
-from training.train import TrainSpec, train
-from training.vec_env import MemoryVecEnv, SB3VecEnv
+from training.learning.train import TrainSpec, train
+from training.learning.vec_env import MemoryVecEnv, SB3VecEnv
 
 ENV_ID = "CMGSlew-v1"
 SHORT = {"scenario": "paper_yaw_offset", "horizon": 20.0}
@@ -412,9 +412,9 @@ def test_a_cloned_agent_slews_before_any_rl():
 
 def test_a_memory_agent_exports_to_onnx_with_its_memory_input(bc_run, tmp_path):
     onnx = pytest.importorskip("onnx")
-    from training.agents import load_agent_files
-    from training.export import export_onnx
-    from training.inference import agent_policy
+    from training.agents.export import export_onnx
+    from training.agents.inference import agent_policy
+    from training.agents.loading import load_agent_files
 
     out, _ = bc_run
     meta, state, norm = load_agent_files(out)

@@ -1,4 +1,4 @@
-"""The compiled forward pass (training.inference) and its ONNX graph (training.export)
+"""The compiled forward pass (training.agents.inference) and its ONNX graph (training.agents.export)
 against SB3's own ``predict``: for every shipped agent and for every policy variant the
 safe format admits, over 10^4 observations each.
 
@@ -22,16 +22,16 @@ import pytest
 import torch
 from gymnasium import spaces
 
-from training.agent_format import (
+from training.agents.export import INPUT_NAME, OPSET, export_onnx, onnx_model
+from training.agents.format import (
     POLICY_CLASSES,
     ObsNormalization,
     export_agent,
     read_agent,
     read_agent_files,
 )
-from training.agents import shipped_agents
-from training.export import INPUT_NAME, OPSET, export_onnx, onnx_model
-from training.inference import agent_policy
+from training.agents.inference import agent_policy
+from training.agents.loading import shipped_agents
 
 N_OBS = 10_000
 EPS32 = float(np.finfo(np.float32).eps)
@@ -182,7 +182,7 @@ VARIANTS = {
 def _random_policy(algo: str, kwargs: dict, action_space: spaces.Box, seed: int):
     """An SB3 policy with random weights (larger than at initialization, so that the
     activations' nonlinear parts and the action box's edges are reached)."""
-    from training.agent_format import ACTIVATIONS
+    from training.agents.format import ACTIVATIONS
 
     kwargs = dict(kwargs)
     if "activation_fn" in kwargs:

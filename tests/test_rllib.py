@@ -1,4 +1,4 @@
-"""RLlib's PPO (current API stack) on CMGSlew-v1 through its Gymnasium id (training.rllib)."""
+"""RLlib's PPO (current API stack) on CMGSlew-v1 through its Gymnasium id (training.learning.rllib)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from baselines.evaluation import evaluate
-from training.rllib import RLlibPolicy, train_ppo
+from training.learning.rllib import RLlibPolicy, train_ppo
 
 
 @pytest.mark.slow

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from stable_baselines3.common.vec_env import VecNormalize
 
-from training.agent_format import read_agent
-from training.agents import load_policy
-from training.inference import rounding_bound
-from training.vec_env import SB3VecEnv
+from training.agents.format import read_agent
+from training.agents.inference import rounding_bound
+from training.agents.loading import load_policy
+from training.learning.vec_env import SB3VecEnv
 
 sbx = pytest.importorskip("sbx")
 
@@ -28,7 +28,7 @@ def trained(tmp_path_factory):
 
 
 def test_sbx_sac_exports_and_acts_as_sbx(trained, tmp_path):
-    from training.sbx import export_sbx_sac
+    from training.agents.sbx import export_sbx_sac
 
     model, venv = trained
     export_sbx_sac(model, tmp_path, env_id="CMGSlew-v0", env_kwargs=ENV_KWARGS)
@@ -57,7 +57,7 @@ def test_sbx_sac_exports_and_acts_as_sbx(trained, tmp_path):
 
 
 def test_what_sb3_cannot_hold_is_refused(trained, tmp_path):
-    from training.sbx import export_sbx_sac
+    from training.agents.sbx import export_sbx_sac
 
     model, _ = trained
     model.policy.layer_norm = True

@@ -11,8 +11,8 @@ import yaml
 
 from baselines.evaluation import evaluate
 from cmg_gym.config import SlewConfig
-from training.agents import load_policy
-from training.stats import (
+from training.agents.loading import load_policy
+from training.evaluation.stats import (
     EvalSpec,
     aggregate_runs,
     iqm,
@@ -20,7 +20,7 @@ from training.stats import (
     seed_scores,
     seed_table,
 )
-from training.train import train
+from training.learning.train import train
 
 # 3 seeds x 5 episodes; sorted: 0.0 0.1 0.2 | 0.2 0.3 0.4 0.5 0.5 0.6 0.6 0.7 0.8 | 0.9 0.9 1.0
 SCORES = np.array([[0.1, 0.5, 0.9, 0.3, 0.7], [0.2, 0.4, 1.0, 0.0, 0.8], [0.6, 0.6, 0.2, 0.9, 0.5]])

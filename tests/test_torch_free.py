@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from baselines.evaluation import evaluate
-from training.agents import load_policy, shipped_agents
+from training.agents.loading import load_policy, shipped_agents
 
 ROOT = Path(__file__).resolve().parents[1]
 BLOCKED = ("torch", "stable_baselines3", "sb3_contrib", "rl_zoo3")
@@ -52,7 +52,7 @@ def test_every_shipped_agent_loads_and_acts_without_torch(tmp_path):
         import gymnasium as gym
         import numpy as np
         import baselines  # registers CMGSteering-v0
-        from training.agents import load_policy, shipped_agents
+        from training.agents.loading import load_policy, shipped_agents
         actions = {{}}
         for path in shipped_agents():
             policy = load_policy(path)

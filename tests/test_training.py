@@ -23,12 +23,12 @@ from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.save_util import load_from_pkl
 
-import training.train
+import training.learning.train
 from cmg_gym.cli import main
 from cmg_gym.config import SlewConfig
-from training.agent_format import ALGOS
-from training.agents import UnsafeAgentWarning, load_policy
-from training.train import (
+from training.agents.format import ALGOS
+from training.agents.loading import UnsafeAgentWarning, load_policy
+from training.learning.train import (
     ENV_ID,
     TrainSpec,
     latest_checkpoint,
@@ -104,7 +104,7 @@ def test_summary_numbers_are_those_of_evaluate(ppo_run):
     """summary.json's evaluation set is evaluate()'s (episode i seeded EVAL_SEED + i in the
     training env) and its paper check is evaluate() on the paper's slew, seed 0."""
     from baselines.evaluation import MIN_MEASURE_TARGET, evaluate
-    from training.train import EVAL_SEED
+    from training.learning.train import EVAL_SEED
 
     summary = json.loads((ppo_run / "summary.json").read_text())
     horizon = {"horizon": ENV_KWARGS["horizon"]}
@@ -124,7 +124,7 @@ def test_summary_numbers_are_those_of_evaluate(ppo_run):
 
 
 def test_ship_copies_the_safe_agent_with_a_manifest(ppo_run, tmp_path):
-    from training.agent_format import verify_manifest
+    from training.agents.format import verify_manifest
     from training.ship import ship
 
     root = tmp_path / "pretrained"
@@ -357,7 +357,7 @@ def test_resume_after_sigkill_restores_the_checkpoint(tmp_path, monkeypatch, cap
 
     probe = RestoredState()
     monkeypatch.setattr(
-        training.train, "train", functools.partial(training.train.train, callbacks=[probe])
+        training.learning.train, "train", functools.partial(training.learning.train.train, callbacks=[probe])
     )
     argv = ["train", "--algo", algo, "--out", str(out), "--resume"]
     argv += ["--timesteps", str(target), "--no-progress"]

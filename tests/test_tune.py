@@ -13,9 +13,15 @@ import pytest
 import yaml
 
 from cmg_gym.cli import main
-from training.agent_format import ALGOS
-from training.train import TrainSpec, default_config_path, read_config, read_env_config, train
-from training.tune import (
+from training.agents.format import ALGOS
+from training.learning.train import (
+    TrainSpec,
+    default_config_path,
+    read_config,
+    read_env_config,
+    train,
+)
+from training.learning.tune import (
     default_space_path,
     read_space,
     sample_params,

@@ -11,8 +11,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor, VecNormali
 
 import cmg_gym  # noqa: F401  (registers CMGSlew-v0)
 from baselines.policy import BatchedPolicy
-from training.residual import ResidualPolicy, ResidualVecEnv, ResidualWrapper, combine
-from training.vec_env import SB3VecEnv
+from training.learning.residual import ResidualPolicy, ResidualVecEnv, ResidualWrapper, combine
+from training.learning.vec_env import SB3VecEnv
 
 SHORT = {"scenario": "random", "horizon": 3.0}  # 6 steps per episode: boundaries come fast
 

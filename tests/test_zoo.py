@@ -19,9 +19,9 @@ import yaml
 from baselines.evaluation import evaluate
 from cmg_gym.cli import main
 from cmg_gym.config import SlewConfigV1, make_config
-from training.agents import UnsafeAgentWarning, load_policy, trained_env
-from training.benchmark import benchmark
-from training.residual_policy import ResidualPolicy
+from training.agents.loading import UnsafeAgentWarning, load_policy, trained_env
+from training.agents.residual import ResidualPolicy
+from training.evaluation.benchmark import benchmark
 from training.ship import convert
 
 ENV_ID = "CMGSlew-v1"
@@ -176,7 +176,7 @@ def test_a_zoo_residual_run_becomes_a_residual_agent(zoo_run, tmp_path):
 
 
 def _zoo_config(path: Path) -> dict:
-    from training.sb3_files import read_zoo_yaml
+    from training.agents.sb3_files import read_zoo_yaml
 
     return read_zoo_yaml(path)
 
@@ -244,7 +244,7 @@ def test_malformed_zoo_files_give_one_line_errors(zoo_run, tmp_path, case, capsy
 
 
 def test_the_zoo_yaml_loader_admits_only_plain_data(tmp_path):
-    from training.sb3_files import _normalizes_obs, read_zoo_yaml
+    from training.agents.sb3_files import _normalizes_obs, read_zoo_yaml
 
     path = tmp_path / "config.yml"
     path.write_text(

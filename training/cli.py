@@ -86,7 +86,7 @@ def _run_train(args: argparse.Namespace) -> int:
         "progress": not args.no_progress,
     }
     if args.seeds is None and args.ray is None:
-        from training.train import train
+        from training.learning.train import train
 
         summary = train(
             args.algo,
@@ -99,7 +99,7 @@ def _run_train(args: argparse.Namespace) -> int:
         if args.json:
             write_json(args.json, summary)
         return 0
-    from training.cluster import parse_seeds, seed_run_dirs, train_seeds
+    from training.learning.cluster import parse_seeds, seed_run_dirs, train_seeds
 
     seeds = parse_seeds(args.seeds) if args.seeds is not None else [args.seed]
     dirs = seed_run_dirs(args.algo, seeds, args.out, args.residual)
@@ -187,7 +187,7 @@ def register_compare(subparsers: Any) -> None:
 def _run_compare(args: argparse.Namespace) -> int:
     import torch
 
-    from training.compare import compare
+    from training.evaluation.compare import compare
 
     # one thread: with another job on the other core, torch's default two ran agents 30x slower
     torch.set_num_threads(1)

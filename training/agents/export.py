@@ -4,7 +4,7 @@ format from SB3's own files.
 ``cmg-gym export AGENT_DIR --onnx FILE`` writes the agent's actor as an ONNX graph for
 another runtime (flight software): the observation normalization, the dense layers and
 the action squashing or clipping are all inside it, exactly the forward pass of
-:mod:`training.inference`, from the same arrays; it needs the ``deploy`` extra (``onnx``,
+:mod:`training.agents.inference`, from the same arrays; it needs the ``deploy`` extra (``onnx``,
 ``onnxruntime``) and neither torch nor SB3. After writing, the graph is run with ONNX
 Runtime on 10^4 observations and checked against the compiled path to float32 rounding.
 
@@ -21,7 +21,7 @@ metadata_props         ``format`` (``cmg-gym-agent-onnx``), ``algo``, ``env_id``
                        ``num_timesteps``, ``memory``
 =====================  ===============================================================
 
-An agent with a memory (:mod:`training.memory`) reads its memory's input: ``observation``
+An agent with a memory (:mod:`training.agents.memory`) reads its memory's input: ``observation``
 is then ``[batch, slots * k]``, the current observation first (``first_observation``: then
 the episode's first; ``history``: then the previous ones, newest first, at an episode's
 start copies of its first), which the flight code keeps between calls.
@@ -35,7 +35,7 @@ to the box, ``Reshape``.
 ``cmg-gym export SRC --trust --out DIR [--env-id ID --env-kwarg K=V ...]`` converts SB3's
 own files (a ``cmg-gym train`` run, an RL Baselines3 Zoo run directory, any model or
 checkpoint zip, a plain ``model.save()`` zip with its ``vecnormalize.pkl``) to the safe
-format with :func:`training.ship.convert` (it unpickles them, hence ``--trust``); the
+format with :func:`training.agents.convert.convert` (it unpickles them, hence ``--trust``); the
 env id and kwargs come from what the run records, and where nothing records them
 ``--env-id`` and ``--env-kwarg`` (at least the scenario) are required. Both can be given
 at once (``--out`` and ``--onnx``).
@@ -44,7 +44,6 @@ at once (``--out`` and ``--onnx``).
 from __future__ import annotations
 
 import argparse
-import ast
 import json
 import math
 from collections.abc import Callable
@@ -54,7 +53,8 @@ from typing import Any
 import numpy as np
 
 from cmg_gym.io import atomic_write, write_json
-from training.inference import AgentPolicy, MlpActor, rounding_bound
+from training.agents.convert import add_conversion_arguments, conversion_env
+from training.agents.inference import AgentPolicy, MlpActor, rounding_bound
 
 OPSET = 17
 INPUT_NAME = "observation"
@@ -223,7 +223,7 @@ def check_observations(
 def check_onnx(path: str | Path, policy: AgentPolicy, obs: np.ndarray) -> float:
     """Run the graph at ``path`` with ONNX Runtime on ``obs`` and compare with ``policy``
     (the compiled path); the largest difference, or ``ValueError`` beyond float32 rounding
-    (:func:`training.inference.rounding_bound`)."""
+    (:func:`training.agents.inference.rounding_bound`)."""
     ort = _require_deploy("onnxruntime")
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     got = session.run(None, {INPUT_NAME: obs})[0]
@@ -261,52 +261,11 @@ def export_onnx(policy: AgentPolicy, path: str | Path) -> dict[str, Any]:
 # -- the command ----------------------------------------------------------------------------
 
 
-def parse_env_kwargs(items: list[str] | None) -> dict[str, Any] | None:
-    """``--env-kwarg KEY=VALUE`` items as the env kwargs to record (``None`` if none):
-    values are Python literals (``model_uncertainty={'inertia': 0.2}``), else strings.
-    ``scenario`` is allowed here: it is part of what an agent was trained on."""
-    from baselines.cli_evaluate import parse_env_kwargs as parse_overrides
-
-    if not items:
-        return None
-    scenario = [i for i in items if i.partition("=")[0].strip() == "scenario"]
-    out = parse_overrides([i for i in items if i not in scenario])
-    for item in scenario:
-        raw = item.partition("=")[2].strip()
-        try:
-            out["scenario"] = ast.literal_eval(raw)
-        except (ValueError, SyntaxError):
-            out["scenario"] = raw
-    return out
-
-
-def add_conversion_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--trust``, ``--env-id`` and ``--env-kwarg`` of a conversion from SB3's files."""
-    parser.add_argument(
-        "--trust",
-        action="store_true",
-        help="load SB3's own files (zip, vecnormalize.pkl), which can run code: only files you trust",
-    )
-    parser.add_argument(
-        "--env-id", default=None, help="the env id it was trained in, where its files record none"
-    )
-    parser.add_argument(
-        "--env-kwarg", action="append", default=None, metavar="KEY=VALUE",
-        help="an env kwarg it was trained with (repeatable; at least scenario=NAME), where "
-        "its files record none",
-    )  # fmt: skip
-
-
-def conversion_env(args: argparse.Namespace) -> tuple[str | None, dict[str, Any] | None]:
-    """``(env_id, env_kwargs)`` given on the command line."""
-    return args.env_id, parse_env_kwargs(args.env_kwarg)
-
-
 def run(args: argparse.Namespace) -> int:
     """The ``export`` subcommand."""
-    from training.agent_format import AGENT_FILE
-    from training.agents import load_agent_files
-    from training.inference import agent_policy
+    from training.agents.format import AGENT_FILE
+    from training.agents.inference import agent_policy
+    from training.agents.loading import load_agent_files
 
     src = Path(args.src)
     if not src.exists():
@@ -322,7 +281,7 @@ def run(args: argparse.Namespace) -> int:
                 f"export: {src} is SB3's own format: convert it with --trust --out DIR first "
                 "(--onnx can be given too)"
             )
-        from training.ship import convert
+        from training.agents.convert import convert
 
         env_id, env_kwargs = conversion_env(args)
         report["conversion"] = convert(
@@ -351,7 +310,7 @@ def run(args: argparse.Namespace) -> int:
         if meta.memory is not None:
             print(
                 f"note: an agent with the {meta.memory!r} memory: {INPUT_NAME!r} is its memory's "
-                "input, the current observation first (training.memory.Memory)"
+                "input, the current observation first (training.agents.memory.Memory)"
             )
         if meta.residual is not None:
             print(

@@ -13,7 +13,7 @@ code it names. An agent directory in this format holds instead:
                             ...), ``observation_space`` and ``action_space`` (Box: shape,
                             dtype, low, high), ``num_timesteps``, ``residual`` (base policy
                             name or null), ``residual_scale`` and ``memory`` (null, or a kind
-                            of :mod:`training.memory`: ``"first_observation"``, the
+                            of :mod:`training.agents.memory`: ``"first_observation"``, the
                             network reads ``[obs, first obs of the episode]``; ``"history"``,
                             the last observations; absent means null)
 ``policy.safetensors``      the SB3 policy's ``state_dict`` (actor and critics), safetensors
@@ -26,10 +26,10 @@ Reading needs neither torch nor SB3: :func:`read_agent_files` parses ``agent.jso
 (no class or function is named by the file except through the allowlists below), loads
 the weights as numpy arrays with ``safetensors.numpy`` and returns the normalization as
 numbers; :class:`ObsNormalization` applies it as ``VecNormalize.normalize_obs`` does, and
-:mod:`training.inference` runs the actor on them. :func:`read_agent` rebuilds the SB3
+:mod:`training.agents.inference` runs the actor on them. :func:`read_agent` rebuilds the SB3
 policy itself (torch, for training and for checks against SB3). ``cmg-gym train`` writes
 this format for the final agent and ``best/``; :func:`export_agent` writes it from any SB3
-policy, :func:`write_agent_files` from plain arrays (an SBX agent, :mod:`training.sbx`).
+policy, :func:`write_agent_files` from plain arrays (an SBX agent, :mod:`training.agents.sbx`).
 
 torch and SB3 are imported only where their classes are needed: building or writing an
 SB3 policy, and the class tables :data:`ALGOS`, :data:`POLICY_CLASSES` and
@@ -58,7 +58,7 @@ from safetensors.numpy import load as load_safetensors
 from safetensors.numpy import save as save_safetensors
 
 from cmg_gym.io import atomic_write, jsonable, write_json
-from training.memory import check_memory
+from training.agents.memory import check_memory
 
 if TYPE_CHECKING:
     import torch
@@ -215,7 +215,7 @@ class AgentMetadata:
     residual: str | None = None
     residual_scale: float | None = None
     memory: str | None = None
-    """What the agent remembers (:data:`training.memory.MEMORY_KINDS`), or ``None``."""
+    """What the agent remembers (:data:`training.agents.memory.MEMORY_KINDS`), or ``None``."""
     source: str = ""
     """The file or directory it was read from."""
     trusted: bool = False

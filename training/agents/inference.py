@@ -2,7 +2,7 @@
 
 :func:`actor_from_state` reads the actor of an SB3 policy (PPO's ``ActorCriticPolicy``,
 ``SACPolicy``, ``TD3Policy``) from its ``state_dict`` as numpy arrays (what
-:func:`training.agent_format.read_agent_files` returns) and the safe format's
+:func:`training.agents.format.read_agent_files` returns) and the safe format's
 ``policy_kwargs`` (``net_arch``, ``activation_fn``, ``use_sde``, ``squash_output``,
 ``clip_mean``); every layer's shape is checked against them. :class:`MlpActor` runs it:
 one numba-compiled call per ``predict`` does the observation normalization of
@@ -17,7 +17,7 @@ holds them) and the deterministic action of SB3's ``predict``:
 
 Why compiled and not numpy: at batch 1 the work is a few thousand multiply-adds, and
 numpy's per-call overhead (one call per layer, activation and normalization step)
-costs more than the arithmetic; ``scripts/policy_speed.py`` measures both beside SB3's
+costs more than the arithmetic; ``experiments/policy_speed.py`` measures both beside SB3's
 ``predict``. Each output sums its inputs in one fixed order whatever the batch, so an
 observation gets the same action alone or in any batch (tested to the bit). Actions
 equal SB3's to float32 rounding (the sums run in another order than torch's; the scale of
@@ -42,7 +42,7 @@ import numba
 import numpy as np
 from gymnasium import spaces
 
-from training.agent_format import ACTIVATION_NAMES, AgentMetadata, ObsNormalization
+from training.agents.format import ACTIVATION_NAMES, AgentMetadata, ObsNormalization
 
 _LIPSCHITZ = {"GELU": 1.13, "SiLU": 1.1}
 """Largest slope of the activations steeper than 1 somewhere (the others: at most 1)."""
@@ -81,7 +81,7 @@ class Dense:
     bias: np.ndarray
     """``(out,)`` float32."""
     activation: str
-    """A name of :data:`training.agent_format.ACTIVATION_NAMES` (the output layer's is
+    """A name of :data:`training.agents.format.ACTIVATION_NAMES` (the output layer's is
     ``"Identity"``)."""
 
 
@@ -417,7 +417,7 @@ class AgentPolicy:
         if not deterministic:
             raise ValueError(
                 "deterministic=False: this path computes the deterministic action only; "
-                "sample from the SB3 policy (training.agent_format.read_agent) instead"
+                "sample from the SB3 policy (training.agents.format.read_agent) instead"
             )
         obs = np.asarray(observation, dtype=np.float32)
         n = len(self._obs_shape)
@@ -441,7 +441,7 @@ def agent_policy(
     env_mismatch: dict[str, tuple[Any, Any]] | None = None,
 ) -> AgentPolicy:
     """The :class:`AgentPolicy` of an agent's metadata, weights and normalization (e.g.
-    :func:`training.agent_format.read_agent_files`); errors start with ``where``."""
+    :func:`training.agents.format.read_agent_files`); errors start with ``where``."""
     spec = actor_from_state(
         metadata.algo,
         metadata.policy_kwargs,

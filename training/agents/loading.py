@@ -3,16 +3,16 @@
 ``load_policy(path, config)`` is the ``sb3`` entry of the ``cmg_gym.policy_loaders``
 group, so ``cmg-gym evaluate --policy runs/ppo-s0-...`` and ``cmg-gym compare``
 accept an agent wherever a classical policy name goes. Every agent acts through the
-torch-free compiled forward pass of :mod:`training.inference`; torch and SB3 are
+torch-free compiled forward pass of :mod:`training.agents.inference`; torch and SB3 are
 imported only to read SB3's own files (``trust=True``) and by :func:`load_agent`, which
 returns the SB3 policy itself.
 
 What loads by default is data only: an agent directory in the safe format of
-:mod:`training.agent_format` (a run directory of ``cmg-gym train``, its ``best/``, a
+:mod:`training.agents.format` (a run directory of ``cmg-gym train``, its ``best/``, a
 shipped agent; checked against a ``MANIFEST.json`` beside it when there is one).
 SB3's own files (a model or checkpoint zip, ``vecnormalize.pkl``: of a ``cmg-gym
 train`` run, an RL Baselines3 Zoo run or a plain ``model.save()``, see
-:mod:`training.sb3_files`) can run arbitrary code when loaded (cloudpickle and
+:mod:`training.agents.sb3_files`) can run arbitrary code when loaded (cloudpickle and
 pickle), so they load only with ``trust=True`` (``--trust``), and then with an
 :class:`UnsafeAgentWarning`. Their env id and env kwargs come from what the run
 recorded (``run.json``, the Zoo's ``args.yml`` and ``config.yml``); where nothing
@@ -44,7 +44,7 @@ import numpy as np
 
 import cmg_gym  # noqa: F401  (registers the env ids)
 from baselines.policy import Policy
-from training.agent_format import (
+from training.agents.format import (
     AGENT_FILE,
     POLICY_CLASS_NAMES,
     AgentMetadata,
@@ -54,17 +54,17 @@ from training.agent_format import (
     read_agent_env,
     read_agent_files,
 )
-from training.inference import agent_policy
-from training.memory import Memory, MemoryPolicy
-from training.residual_policy import ResidualPolicy, make_base_policy
-from training.sb3_files import SB3Files, TrainingRecord, find_sb3_files
+from training.agents.inference import agent_policy
+from training.agents.memory import Memory, MemoryPolicy
+from training.agents.residual import ResidualPolicy, make_base_policy
+from training.agents.sb3_files import SB3Files, TrainingRecord, find_sb3_files
 
 if TYPE_CHECKING:
     from stable_baselines3.common.base_class import BaseAlgorithm
     from stable_baselines3.common.policies import BasePolicy
     from stable_baselines3.common.vec_env import VecNormalize
 
-PRETRAINED_DIR = Path(__file__).parent / "pretrained"
+PRETRAINED_DIR = Path(__file__).parent.parent / "pretrained"
 """Where the shipped agents live (``python -m training.ship`` writes there)."""
 
 
@@ -251,7 +251,7 @@ def _untrusted(path: Path, files: SB3Files) -> ValueError:
 def load_model(
     path: str | Path, trust: bool = False
 ) -> tuple[BaseAlgorithm, VecNormalize | None, TrainingRecord | None]:
-    """SB3's own files at ``path`` (see :func:`training.sb3_files.find_sb3_files`): the
+    """SB3's own files at ``path`` (see :func:`training.agents.sb3_files.find_sb3_files`): the
     model, its VecNormalize and what the run records of its env (``None`` if nothing).
 
     These can run code when loaded, so ``trust=True`` is required (it warns with
@@ -272,7 +272,7 @@ def load_model(
     algo = _zip_algo(files.model, files.algo)
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from training.agent_format import ALGOS
+    from training.agents.format import ALGOS
 
     try:
         model = ALGOS[algo].load(str(files.model), device="cpu")
@@ -308,7 +308,7 @@ def _sb3_agent(
     path: Path, trust: bool
 ) -> tuple[AgentMetadata, BasePolicy, ObsNormalization | None]:
     model, vn, record = load_model(path, trust=trust)
-    from training.agent_format import ALGOS
+    from training.agents.format import ALGOS
 
     policy = model.policy
     meta = AgentMetadata(
@@ -325,6 +325,28 @@ def _sb3_agent(
         policy_kwargs=policy_kwargs_json(policy),
     )
     return meta, policy, ObsNormalization.from_vec_normalize(vn)
+
+
+def shipped_names(root: Path = PRETRAINED_DIR) -> list[str]:
+    """Names of the shipped agents (``load_policy("ppo_v1_s2")``), sorted."""
+    return [p.name for p in shipped_agents(root)]
+
+
+def agent_path(spec: str | Path, root: Path = PRETRAINED_DIR) -> Path:
+    """The agent ``spec`` names: a path that exists, else a shipped agent's name.
+
+    A path wins over a name, so a run directory called like a shipped agent is the run.
+    ``FileNotFoundError`` for neither, listing the shipped names.
+    """
+    p = Path(spec)
+    if p.exists():
+        return p
+    if p.name == str(spec) and (root / p.name).is_dir():
+        return root / p.name
+    names = ", ".join(shipped_names(root)) or "none installed"
+    raise FileNotFoundError(
+        f"policy: {spec} is neither a file or directory nor a shipped agent (shipped: {names})"
+    )
 
 
 # -- loading -------------------------------------------------------------------------------------
@@ -348,14 +370,13 @@ def load_agent(
 ) -> tuple[AgentMetadata, BasePolicy, ObsNormalization | None]:
     """An agent's metadata, SB3 policy network (torch) and observation normalization.
 
-    ``path``: an agent directory (``agent.json``), that file itself, or, with
+    ``path``: a shipped agent's name (:func:`shipped_names`), an agent directory
+    (``agent.json``), that file itself, or, with
     ``trust=True`` only, SB3's own files (a run directory without ``agent.json``, an RL
     Zoo run directory, a model or checkpoint zip). ``FileNotFoundError`` for a missing
     path, ``ValueError`` naming the file for anything unreadable or untrusted.
     """
-    p = Path(path)
-    if not p.exists():
-        raise FileNotFoundError(f"policy: no such file or directory {p}")
+    p = agent_path(path)
     safe = _safe_dir(p)
     if safe is not None:
         return read_agent(safe)
@@ -367,9 +388,7 @@ def load_agent_files(
 ) -> tuple[AgentMetadata, dict[str, np.ndarray], ObsNormalization | None]:
     """Like :func:`load_agent`, with the weights as numpy arrays (the SB3 ``state_dict``
     by name): needs neither torch nor SB3 for an agent directory."""
-    p = Path(path)
-    if not p.exists():
-        raise FileNotFoundError(f"policy: no such file or directory {p}")
+    p = agent_path(path)
     safe = _safe_dir(p)
     if safe is not None:
         return read_agent_files(safe)
@@ -383,9 +402,7 @@ def trained_env(path: str | Path) -> tuple[str, dict[str, Any]] | None:
     or YAML records only (``agent.json``, else the run's ``run.json`` or the RL Zoo's
     ``args.yml`` and ``config.yml``); ``None`` if nothing records them. Lets
     ``cmg-gym evaluate`` evaluate an agent in its own env by default."""
-    p = Path(path)
-    if not p.exists():
-        raise FileNotFoundError(f"policy: no such file or directory {p}")
+    p = agent_path(path)
     safe = _safe_dir(p)
     if safe is not None:
         env_id, env_kwargs = read_agent_env(safe)
@@ -426,7 +443,7 @@ def load_policy(
     when its env id or env kwargs (any but ``scenario``) differ, unless
     ``allow_env_mismatch`` is ``True`` or names every differing kwarg; then it loads with
     an :class:`EnvMismatchWarning` listing them. The policy is an
-    :class:`~training.inference.AgentPolicy` (normalization and action squashing
+    :class:`~training.agents.inference.AgentPolicy` (normalization and action squashing
     included) and, for residual agents, a :class:`ResidualPolicy` adding the classical
     base policy built for ``config``.
     """

@@ -13,11 +13,11 @@ Two memories, each a fixed function of the episode's observations so far:
   episode's start, copies of its first). Where the task is not Markov in one
   observation (a disturbance torque, an unknown inertia, a stuck gimbal, servo lag)
   the change between observations is what shows it: the privileged teacher's truth
-  (:mod:`training.privileged`) has to be inferred from it.
+  (:mod:`training.learning.privileged`) has to be inferred from it.
 
 :class:`MemoryPolicy` gives a network policy on the memory's input the ``predict`` of a
 policy on plain observations (the memory in SB3's recurrent ``state`` slot);
-:class:`training.vec_env.MemoryVecEnv` is its training twin. Both call
+:class:`training.learning.vec_env.MemoryVecEnv` is its training twin. Both call
 :class:`Memory`, so they cannot disagree. No torch here: the memory travels with the
 agent to wherever it runs.
 """

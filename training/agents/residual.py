@@ -3,7 +3,7 @@ correction, ``a = clip(a_base + scale * clip(a_rl, -1, 1), -1, 1)``.
 
 Torch-free, so that residual agents load and act without the ``train`` extra; the
 training side (the wrappers that make the env see corrected actions) is
-:mod:`training.residual`, which re-exports these names.
+:mod:`training.learning.residual`, which re-exports these names.
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ class ResidualPolicy:
     """``base`` plus a trained agent's correction, as one ``Policy`` (``predict``).
 
     ``agent`` is any ``Policy`` on the same (raw) observations, e.g. a trained agent with
-    its observation normalization applied (:func:`training.agents.load_policy`); its
+    its observation normalization applied (:func:`training.agents.loading.load_policy`); its
     ``metadata`` and ``env_mismatch``, where it has them, are this policy's too.
     """
 

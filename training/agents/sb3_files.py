@@ -38,7 +38,7 @@ from typing import Any
 import yaml
 
 from cmg_gym.io import read_json_object
-from training.residual_policy import DEFAULT_SCALE, check_scale
+from training.agents.residual import DEFAULT_SCALE, check_scale
 
 RUN_FILE = "run.json"
 CMG_V0 = "CMGSlew-v0"

@@ -4,8 +4,8 @@ SBX's SAC keeps its networks as flax parameters; :func:`sac_state_dict` renames 
 the ``state_dict`` of SB3's ``SACPolicy`` of the same architecture (a flax ``Dense``
 kernel is ``(in, out)``, torch's ``Linear`` weight ``(out, in)``; the critics of SBX's
 ``vmap`` are stacked on a leading axis), so that :func:`export_sbx_sac` writes an agent
-that :func:`training.agent_format.read_agent` rebuilds in SB3 and
-:mod:`training.inference` runs, without JAX. Actor: ``Dense_0 .. Dense_{K-1}`` (the
+that :func:`training.agents.format.read_agent` rebuilds in SB3 and
+:mod:`training.agents.inference` runs, without JAX. Actor: ``Dense_0 .. Dense_{K-1}`` (the
 hidden layers), ``Dense_K`` (the mean), ``Dense_{K+1}`` (the log std); its deterministic
 action is ``tanh`` of the mean rescaled to the box, as SB3's.
 
@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from training.agent_format import ObsNormalization, agent_json, write_agent_files
+from training.agents.format import ObsNormalization, agent_json, write_agent_files
 
 _ACTIVATIONS = {
     "relu": "ReLU",

@@ -36,8 +36,8 @@ the same numbers either way. With an ``--out``, finished chunks are kept in
 
 Outputs: the result dict (``--json``), ``BENCHMARK.md`` (the families, a
 policy x level table per family, where each policy breaks, the protocol for outside
-methods; :mod:`training.benchmark_report`) and one figure per family,
-``benchmark_<family>.png`` (:mod:`training.benchmark_plots`).
+methods; :mod:`training.evaluation.report`) and one figure per family,
+``benchmark_<family>.png`` (:mod:`training.evaluation.plots`).
 """
 
 from __future__ import annotations
@@ -71,14 +71,17 @@ from baselines.families import CLASSICAL, FAMILIES, Family, classical_policy
 from baselines.policy import Policy
 from cmg_gym.io import jsonable, read_json_object, write_json, write_text
 from cmg_gym.tasks import FEATURES
+from training.evaluation.results import (
+    CLASSICAL_ENV_ID,
+    DEFAULT_EPISODES,
+    DEFAULT_SEED,
+    result_index,
+    success_of,
+)
 
-DEFAULT_SEED = 2_000_000
-"""First held-out seed: episode ``i`` of every level uses ``DEFAULT_SEED + i``."""
-DEFAULT_EPISODES = 20
 QUICK_EPISODES = 4
 QUICK_CLASSICAL = ("reference", "gsr", "gsr_tuned")
 """The classical policies of ``--quick``."""
-CLASSICAL_ENV_ID = "CMGSlew-v1"
 PROTOCOL_KWARGS = ("success_attitude_deg", "success_rate", "terminate_on_singularity")
 """Env kwargs that set the success rule and episode end: an agent's training values
 are dropped, so it is scored by the env defaults like every other policy."""
@@ -187,7 +190,7 @@ def agent_spec(
     """A trained agent acting in its own env id: an agent directory in the safe format,
     or, with ``trust`` (they are unpickled), SB3's own files whose run records the env
     (a ``cmg-gym train`` run, an RL Zoo run directory or one of their zips)."""
-    from training.agents import load_policy
+    from training.agents.loading import load_policy
 
     p = Path(path)
     if not p.exists():
@@ -214,7 +217,7 @@ def agent_spec(
         allowed = set(family.kwargs(level)) | dropped | trained_over
         with warnings.catch_warnings():
             # The differences allowed here are the benchmark's point; recorded per result.
-            from training.agents import EnvMismatchWarning
+            from training.agents.loading import EnvMismatchWarning
 
             warnings.simplefilter("ignore", EnvMismatchWarning)
             return load_policy(p, config, allow_env_mismatch=allowed, trust=trust)
@@ -262,7 +265,7 @@ def resolve_families(names: Sequence[str] | None) -> list[Family]:
 def _acting_config(spec: PolicySpec, family: Family, level: float) -> Any:
     if spec.kind == "classical":
         return family.config(level, spec.env_id)
-    from training.agents import acting_env
+    from training.agents.loading import acting_env
 
     return acting_env(
         spec.env_id, {"scenario": family.scenario, **spec.env_kwargs(family, level)}
@@ -430,17 +433,6 @@ class ChunkStore:
 # -- the summary: where each policy breaks ------------------------------------------------------
 
 
-def success_of(entry: dict[str, Any] | None) -> float:
-    """Success rate of a result entry; a failed (raised) job counts as 0."""
-    if entry is None or entry["status"] != "ok":
-        return 0.0
-    return float(entry["success_rate"])
-
-
-def result_index(report: dict[str, Any]) -> dict[tuple[str, str, float], dict[str, Any]]:
-    return {(r["policy"], r["family"], float(r["level"])): r for r in report["results"]}
-
-
 def where_it_breaks(report: dict[str, Any]) -> dict[str, Any]:
     """Where each policy breaks, from a benchmark result dict.
 
@@ -581,7 +573,7 @@ def _policies(
     if agents is None:
         agents = not quick
     if agents is True:
-        from training.agents import shipped_agents
+        from training.agents.loading import shipped_agents
 
         specs += [agent_spec(p) for p in shipped_agents()]
     elif agents is not False:
@@ -772,8 +764,8 @@ def write_outputs(
 ) -> None:
     """``BENCHMARK.md`` in ``out_dir`` and one figure per family (in ``figures_dir``,
     default ``out_dir``); records their paths in ``report``."""
-    from training.benchmark_plots import plot_family
-    from training.benchmark_report import report_text
+    from training.evaluation.plots import plot_family
+    from training.evaluation.report import report_text
 
     fig_dir = Path(figures_dir) if figures_dir is not None else out_dir
     figures = {name: fig_dir / f"benchmark_{name}.png" for name in report["families"]}
@@ -853,7 +845,7 @@ def register(subparsers: Any) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from training.benchmark_report import summary_text
+    from training.evaluation.report import summary_text
 
     report = benchmark(
         families=args.family,

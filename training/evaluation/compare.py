@@ -44,15 +44,15 @@ from baselines.policies import POLICY_NAMES, make_policy
 from baselines.policy import Policy
 from cmg_gym.config import SlewConfig
 from cmg_gym.io import write_text
-from training.agents import (
+from training.agents.loading import (
     EnvMismatchWarning,
     acting_env,
     load_policy,
     shipped_agents,
     trained_env,
 )
-from training.stats import aggregate_runs, seed_base, seed_table
-from training.vec_env import ENV_ID
+from training.evaluation.stats import aggregate_runs, seed_base, seed_table
+from training.learning.vec_env import ENV_ID
 
 SCENARIOS = ("paper", "paper_yaw_offset", "random")
 SWEEP_OFFSETS_DEG = np.arange(-40.0, 40.1, 5.0)
@@ -358,7 +358,7 @@ def seed_spread(
 ) -> dict[str, Any]:
     """Across the seeds of each agent (names ``<base>_s<k>``): per scenario and metric, the
     interquartile mean over seeds x episodes with its 95% stratified-bootstrap interval
-    (:func:`training.stats.aggregate_runs`, as rliable computes it) and the per-seed means."""
+    (:func:`training.evaluation.stats.aggregate_runs`, as rliable computes it) and the per-seed means."""
     groups: dict[str, list[str]] = {}
     for name in agents:
         base = seed_base(name)
@@ -391,7 +391,7 @@ def _seed_section(seeds: dict[str, Any]) -> list[str]:
         "## Spread across seeds",
         "",
         "Interquartile mean over seeds x episodes with its 95% stratified-bootstrap "
-        "confidence interval (`training.stats`, rliable's method), and each seed's mean.",
+        "confidence interval (`training.evaluation.stats`, rliable's method), and each seed's mean.",
         "",
     ]
     for scenario in ("paper_yaw_offset", "random"):

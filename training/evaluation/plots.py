@@ -12,13 +12,13 @@ import numpy as np
 
 from baselines.evaluation import MIN_MEASURE_TARGET
 from cmg_gym.io import atomic_write
-from training.benchmark import result_index, success_of
-from training.stats import seed_base
+from training.evaluation.results import result_index, success_of
+from training.evaluation.stats import seed_base
 
 
 def seed_groups(names: Sequence[str], kinds: dict[str, str]) -> dict[str, list[str]]:
     """Plot lines: each classical policy alone, agents grouped by the agent they are a
-    seed of (:func:`training.stats.seed_base`: ``ppo_v1_s0``, ``ppo_v1_s1`` -> ``ppo_v1``;
+    seed of (:func:`training.evaluation.stats.seed_base`: ``ppo_v1_s0``, ``ppo_v1_s1`` -> ``ppo_v1``;
     ``sac`` and ``sac_s1`` -> ``sac``), in first-seen order."""
     groups: dict[str, list[str]] = {}
     for name in names:

@@ -1,6 +1,6 @@
 """The text of ``cmg-gym benchmark``: ``BENCHMARK.md`` and the printed summary.
 
-From a result dict of :func:`training.benchmark.benchmark`: the policy x level table of
+From a result dict of :func:`training.evaluation.benchmark.benchmark`: the policy x level table of
 each family, where each policy breaks, the findings (sentences written from the numbers),
 the families and policies, and the protocol an outside method follows to be placed on
 the same maps.
@@ -15,7 +15,7 @@ import numpy as np
 
 from baselines.campaign import DEFAULT_CHUNK_EPISODES
 from baselines.families import TUNED_GAINS
-from training.benchmark import (
+from training.evaluation.results import (
     CLASSICAL_ENV_ID,
     DEFAULT_EPISODES,
     DEFAULT_SEED,
@@ -406,7 +406,7 @@ def protocol_text(report: dict[str, Any]) -> list[str]:
         "task features it was trained over; "
         "`CMGSteering-v0` agents included). Any other controller: a Python object with "
         "SB3's `predict(observation, state=None, episode_start=None, deterministic=True)`, "
-        'through `training.benchmark.benchmark(policies=[PolicySpec(name, "custom", '
+        'through `training.evaluation.benchmark.benchmark(policies=[PolicySpec(name, "custom", '
         "env_id, build)])` with `build(family, level, config) -> policy` (`config`: the "
         "env's config, nominal model).",
         "",

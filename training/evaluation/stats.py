@@ -185,11 +185,11 @@ def seed_scores(
     metrics: Sequence[str] = METRICS,
 ) -> dict[str, np.ndarray]:
     """``{metric: (n_seeds, n_episodes) array}`` of one agent's runs (one directory per
-    training seed, loaded with :func:`training.agents.load_policy`), each evaluated with
+    training seed, loaded with :func:`training.agents.loading.load_policy`), each evaluated with
     :func:`baselines.evaluation.evaluate` on the same episodes of ``spec``. Row ``k`` is
     ``run_dirs[k]``. The runs must have been trained in the same env (id and kwargs)."""
     from baselines.evaluation import evaluate
-    from training.agents import acting_env, load_policy, trained_env
+    from training.agents.loading import acting_env, load_policy, trained_env
 
     if not run_dirs:
         raise ValueError("run_dirs: no run")

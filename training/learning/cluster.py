@@ -1,23 +1,14 @@
-"""Training on a Ray cluster: one ``cmg-gym train`` run per seed, and ``cmg-gym tune``'s
-search workers, as Ray tasks (:mod:`baselines.cluster`).
+"""Training seeds on a Ray cluster: one ``cmg-gym train`` run per seed as a Ray task
+(:mod:`baselines.cluster`); ``cmg-gym tune``'s search workers on Ray are in
+:mod:`training.learning.tune`.
 
 ``cmg-gym train --seeds 0,1,2 [--ray [ADDRESS]]`` (:func:`train_seeds`) runs one
-:func:`training.train.train` per seed, each writing its own run directory as a single
+:func:`training.learning.train.train` per seed, each writing its own run directory as a single
 run does: ``<out>/seed_<s>/`` with ``--out``, else ``runs/<algo>-s<seed>-<time>/`` (one
 time stamp for all). A run's task takes one CPU (``train`` uses one torch thread and
 the batched env steps on one core). If a worker dies, Ray runs the task again and it
 continues the run from its last checkpoint (``--resume``'s path: weights, optimizer,
 normalization, replay buffer), since the directory then already holds the run.
-
-``cmg-gym tune --ray [ADDRESS] [--workers K]`` (:func:`tune_workers`) runs K copies of
-the search loop of :func:`training.tune.tune` as Ray tasks against the study's
-database, exactly as K machines running the same command would: Optuna's storage hands
-each its own trials, and a trial whose worker died is failed by its heartbeat and run
-again by another (:func:`training.tune.open_storage`). The driver then writes the
-summary and ``best.yml`` from the database. This is Optuna's own storage with Ray as
-the launcher, not Ray Tune's ``OptunaSearch``: the study stays in the database, so it
-can be resumed, shared with workers outside Ray, and pruned on each evaluation as
-without Ray (see docs/cluster.md for the comparison).
 
 Paths (configs, ``--out``, ``--init-from``) must be readable and writable at the same
 place on every node: a shared file system, or one machine.
@@ -30,7 +21,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from baselines.cluster import RayTarget, ray_runner, runner
+from baselines.cluster import RayTarget, runner
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -57,11 +48,11 @@ def seed_run_dirs(
 
 
 def train_seed(kwargs: dict[str, Any], run_dir: str) -> dict[str, Any]:
-    """One seed's run (the Ray task of :func:`train_seeds`): :func:`training.train.train`
+    """One seed's run (the Ray task of :func:`train_seeds`): :func:`training.learning.train.train`
     into ``run_dir``. When the directory already holds the run (this task ran before and
     its worker died), the run is resumed from its last checkpoint, or started again if
     it died before its first one."""
-    from training.train import latest_checkpoint, train
+    from training.learning.train import latest_checkpoint, train
 
     run = Path(run_dir)
     if not kwargs.get("resume") and (run / "run.json").is_file():
@@ -80,7 +71,7 @@ def train_seeds(
     commands: dict[int, str] | None = None,
     **train_kwargs: Any,
 ) -> list[dict[str, Any]]:
-    """One :func:`training.train.train` per seed into ``dirs[seed]`` (each with
+    """One :func:`training.learning.train.train` per seed into ``dirs[seed]`` (each with
     ``train_kwargs``; :func:`seed_run_dirs`), in this process one after the other or as
     Ray tasks; returns their summaries in the order of ``dirs``.
 
@@ -110,23 +101,3 @@ def train_seeds(
         tasks.append((kwargs, str(run_dir)))
     with runner(ray, progress=False) as run:
         return run.map(train_seed, tasks, desc="train")
-
-
-def tune_worker(kwargs: dict[str, Any]) -> dict[str, Any]:
-    """One search worker (the Ray task of :func:`tune_workers`): :func:`training.tune.tune`
-    with these arguments, its progress lines printed (Ray shows them in the driver)."""
-    from training.tune import tune
-
-    return tune(**kwargs, log=lambda line: print(line, flush=True))
-
-
-def tune_workers(
-    ray: RayTarget, workers: int | None, kwargs: dict[str, Any]
-) -> tuple[list[dict[str, Any]], int]:
-    """``workers`` search workers (default: one per CPU of the cluster) as Ray tasks,
-    each :func:`tune_worker` with ``kwargs``; returns their summaries and the count."""
-    if not ray:
-        raise ValueError("--workers: search workers run on Ray; add --ray")
-    with ray_runner(ray, progress=False) as run:
-        count = workers if workers is not None else max(run.cluster_cpus(), 1)
-        return run.map(tune_worker, [(kwargs,)] * count, desc="tune workers"), count

@@ -1,6 +1,6 @@
 """``cmg-gym demos``: an expert's rollouts as a dataset of labelled transitions (.npz).
 
-The same rollouts ``cmg-gym train`` clones from (:func:`training.imitation.rollout`),
+The same rollouts ``cmg-gym train`` clones from (:func:`training.learning.imitation.rollout`),
 written on their own: ``Demonstrations.load(path)`` reads them back (format in
 docs/training.md, "Learning from the expert"). Episode i is reset with seed ``S + i``,
 so the same command writes the same file.
@@ -46,9 +46,14 @@ def register(subparsers: Any) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from baselines.cli_evaluate import parse_env_kwargs
-    from training.agents import acting_env
-    from training.imitation import ImitationConfig, clean_expert_rollouts, expert_labeller, rollout
-    from training.memory import check_memory
+    from training.agents.loading import acting_env
+    from training.agents.memory import check_memory
+    from training.learning.imitation import (
+        ImitationConfig,
+        clean_expert_rollouts,
+        expert_labeller,
+        rollout,
+    )
 
     if args.episodes < 1:
         raise ValueError(f"--episodes: must be >= 1, got {args.episodes}")

@@ -18,9 +18,9 @@ SB3 policy:
   dataset grows (Ross, Gordon & Bagnell 2011).
 
 The experts are classical policies on the observations (:func:`policy_labeller`) or the
-privileged teacher on the episode's truth (:mod:`training.privileged`);
+privileged teacher on the episode's truth (:mod:`training.learning.privileged`);
 :class:`ImitationConfig` is a training config's ``imitation`` section, which
-:func:`training.train.train` runs before RL.
+:func:`training.learning.train.train` runs before RL.
 
 Why written here and not taken from the ``imitation`` library (HumanCompatibleAI, whose
 ``algorithms/bc.py`` and ``dagger.py`` this follows: plain transition arrays, a trainer
@@ -48,8 +48,8 @@ from tqdm.auto import tqdm
 
 from baselines.policy import Policy
 from cmg_gym.io import atomic_write
-from training.agent_format import ObsNormalization
-from training.memory import Memory
+from training.agents.format import ObsNormalization
+from training.agents.memory import Memory
 
 DATASET_FORMAT = "cmg-gym-demonstrations"
 DATASET_VERSION = 1
@@ -58,7 +58,7 @@ Labeller = Callable[[np.ndarray, dict[str, Any], np.ndarray], np.ndarray]
 """``label(observations (N, k), info (batched), episode_start (N,)) -> actions (N, a)``:
 what the expert would do at each observed state. The ``info`` is the env's, with
 ``target_quaternion`` added, so a privileged expert
-(:class:`training.privileged.PrivilegedRegulator`) can read the truth (the true state,
+(:class:`training.learning.privileged.PrivilegedRegulator`) can read the truth (the true state,
 ``info["task"]``) that the observations do not show."""
 
 
@@ -556,7 +556,7 @@ class ImitationConfig:
 
     expert: str = "reference"
     """The expert: ``reference``, any ``baselines.policies`` name, or ``privileged`` (the
-    regulator built with each episode's truth, :mod:`training.privileged`)."""
+    regulator built with each episode's truth, :mod:`training.learning.privileged`)."""
     episodes: int = 256
     """Episodes per round (the expert's round 0 and each DAgger round)."""
     rounds: int = 5
@@ -584,7 +584,7 @@ class ImitationConfig:
     """Gaussian noise (in action units) added to the applied action in every round, so the
     expert's labels show how it corrects deviations (DART: Laskey et al. 2017)."""
     memory: str | None = None
-    """What the student remembers (:mod:`training.memory`); set from the config's ``memory``."""
+    """What the student remembers (:mod:`training.agents.memory`); set from the config's ``memory``."""
     critic_warmup: int = 4
     """RL fine-tuning: rollouts during which only the critic learns (the actor is the
     cloned one, and a random critic's advantages would undo it)."""
@@ -719,14 +719,14 @@ def dagger(
 
 
 PRIVILEGED = "privileged"
-"""The expert name of :class:`training.privileged.PrivilegedRegulator` (reads the truth)."""
+"""The expert name of :class:`training.learning.privileged.PrivilegedRegulator` (reads the truth)."""
 
 
 def expert_tasks(env_id: str, env_kwargs: dict[str, Any], config: ImitationConfig) -> list[Task]:
     """The training mixture of an imitation config: each of ``config.tasks`` laid over
     ``env_kwargs`` (or the env alone), with the expert built for that env (checked:
     ``ValueError`` naming a bad kwarg)."""
-    from training.agents import acting_env
+    from training.agents.loading import acting_env
 
     out = []
     for extra in config.tasks or [{}]:
@@ -740,9 +740,9 @@ def expert_labeller(name: str, config: Any) -> Labeller:
     (``reference`` or a ``baselines.policies`` name) acting on the observations, or
     :data:`PRIVILEGED`, the regulator acting on the episode's truth."""
     if name == PRIVILEGED:
-        from training.privileged import PrivilegedRegulator
+        from training.learning.privileged import PrivilegedRegulator
 
         return PrivilegedRegulator(config)
-    from training.residual import make_base_policy
+    from training.learning.residual import make_base_policy
 
     return policy_labeller(make_base_policy(name, config))

@@ -6,9 +6,9 @@ where the observation carries sensor bias and noise), and ``info["task"]``, what
 task features drew for the episode: the true inertia, wheel momentum and pyramid angle
 (model uncertainty), the disturbance torque (fed forward), the stuck gimbal and the time
 it sticks (steered around from that instant, with the other three CMGs). A student
-trained from it (:mod:`training.imitation`, DAgger) sees only the env's observations;
+trained from it (:mod:`training.learning.imitation`, DAgger) sees only the env's observations;
 what the teacher knew it has to infer, from a memory of past observations
-(:mod:`training.memory`).
+(:mod:`training.agents.memory`).
 
 The law is the Eq. (18) regulator of :class:`baselines.policies.RegulatorPolicy`
 (saturated body rate toward an intermediate target) with the stiffer gains of the
@@ -40,7 +40,7 @@ class PrivilegedRegulator:
     ``label(observations, info, episode_start)``: the observations are not used (the
     student's are not the teacher's); ``info`` must hold the env's true state
     (``quaternion``, ``omega``, ``gimbal_angles``, ``time``), ``target_quaternion``
-    (added by :func:`training.imitation.rollout`) and, with task features, ``task``.
+    (added by :func:`training.learning.imitation.rollout`) and, with task features, ``task``.
     """
 
     def __init__(

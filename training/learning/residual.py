@@ -8,10 +8,10 @@ performance and only has to learn what improves on it.
 
 :class:`ResidualWrapper` wraps one ``CMGSlew-v0`` env (it also works as an RL Zoo
 ``env_wrapper``); :class:`ResidualVecEnv` wraps an SB3 ``VecEnv`` such as
-:class:`training.vec_env.SB3VecEnv` and calls the base policy once per batch.
+:class:`training.learning.vec_env.SB3VecEnv` and calls the base policy once per batch.
 Both see the raw observations (they sit under ``VecNormalize``). The policy that
 acts with a trained correction, :class:`ResidualPolicy`, and the combination rule are in
-:mod:`training.residual_policy` (torch-free) and re-exported here.
+:mod:`training.agents.residual` (torch-free) and re-exported here.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
 from baselines.policy import Policy
 from cmg_gym.config import SlewConfig
-from training.residual_policy import (  # re-exported: the torch-free half of residual RL
+from training.agents.residual import (  # re-exported: the torch-free half of residual RL
     DEFAULT_SCALE,
     ResidualPolicy,
     check_scale,

@@ -17,7 +17,7 @@ batched env speeds it up far less than it speeds SB3 (docs/cluster.md has the fi
 :func:`ppo_config` is the config; :func:`train_ppo` runs iterations and saves an
 RLlib checkpoint; :class:`RLlibPolicy` acts from a checkpoint's module with SB3's
 ``predict``, so :func:`baselines.evaluation.evaluate` scores it like any other policy.
-``python -m training.rllib --iterations N --out DIR [--ray ADDRESS]`` runs it.
+``python -m training.learning.rllib --iterations N --out DIR [--ray ADDRESS]`` runs it.
 Needs the ``rllib`` extra (``pip install 'cmg-gym[rllib]'``).
 """
 
@@ -149,8 +149,8 @@ class RLlibPolicy:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m training.rllib``: train PPO on CMGSlew-v1 with RLlib."""
-    p = argparse.ArgumentParser(prog="python -m training.rllib", description=__doc__.split("\n")[0])
+    """``python -m training.learning.rllib``: train PPO on CMGSlew-v1 with RLlib."""
+    p = argparse.ArgumentParser(prog="python -m training.learning.rllib", description=__doc__.split("\n")[0])
     p.add_argument("--iterations", type=int, required=True)
     p.add_argument("--out", required=True, help="directory of the RLlib checkpoint")
     p.add_argument("--env-id", default="CMGSlew-v1")

@@ -1,9 +1,9 @@
 """SB3 PPO training throughput on the native batched env vs SB3's own vectorization.
 
 ``run()`` follows the ``cmg_gym.benchmarks`` entry-point contract of ``cmg-gym bench``;
-``python -m training.bench`` prints the same figures. Each measurement is PPO's
+``python -m training.learning.throughput`` prints the same figures. Each measurement is PPO's
 ``learn`` (rollouts and updates, one torch thread) over ``steps`` env steps with
-``n_envs`` envs, on :class:`training.vec_env.SB3VecEnv`, ``DummyVecEnv`` and
+``n_envs`` envs, on :class:`training.learning.vec_env.SB3VecEnv`, ``DummyVecEnv`` and
 ``SubprocVecEnv`` of the single env, after a short warm-up; and each backend's
 ``VecEnv.step`` alone (random actions), the part the native env speeds up.
 """
@@ -19,7 +19,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecMonitor
 
-from training.vec_env import ENV_ID, SB3VecEnv
+from training.learning.vec_env import ENV_ID, SB3VecEnv
 
 
 def _ppo_steps_per_s(venv: VecEnv, steps: int, n_steps: int) -> float:

@@ -4,9 +4,9 @@ A run directory holds everything needed to use, inspect or continue a run:
 
 ``config.yml`` (the hyperparameters used, RL Zoo layout: one top-level key, the env
 id), ``run.json`` (algo, env id and kwargs, seed, envs, residual base, command
-lines), the final agent in the safe format of :mod:`training.agent_format`
+lines), the final agent in the safe format of :mod:`training.agents.format`
 (``agent.json``, ``policy.safetensors``, ``normalization.json``: what
-:func:`training.agents.load_policy` loads) and in SB3's own (``model.zip``,
+:func:`training.agents.loading.load_policy` loads) and in SB3's own (``model.zip``,
 ``vecnormalize.pkl``), ``best/`` (the best agent on the evaluation set, both formats),
 ``checkpoints/`` (``model_<steps>_steps.zip`` with its
 ``model_vecnormalize_<steps>_steps.pkl`` and, off-policy, the latest replay buffer),
@@ -57,7 +57,7 @@ from stable_baselines3.common.vec_env import (
 
 from baselines.evaluation import MIN_MEASURE_TARGET, EvaluationResult, evaluate
 from cmg_gym.io import atomic_write, read_json_object, write_json
-from training.agent_format import (
+from training.agents.format import (
     ACTIVATIONS,
     AGENT_FILE,
     ALGOS,
@@ -67,8 +67,9 @@ from training.agent_format import (
     read_agent,
     sha256,
 )
-from training.agents import acting_env, cmg_env_ids, load_policy, trained_env
-from training.imitation import (
+from training.agents.loading import acting_env, cmg_env_ids, load_policy, trained_env
+from training.agents.memory import check_memory
+from training.learning.imitation import (
     Demonstrations,
     ImitationConfig,
     clean_expert_rollouts,
@@ -78,11 +79,10 @@ from training.imitation import (
     normalization_of,
     rollout_tasks,
 )
-from training.memory import check_memory
-from training.residual import DEFAULT_SCALE, ResidualVecEnv, ResidualWrapper, check_scale
-from training.vec_env import ENV_ID, MemoryVecEnv, SB3VecEnv
+from training.learning.residual import DEFAULT_SCALE, ResidualVecEnv, ResidualWrapper, check_scale
+from training.learning.vec_env import ENV_ID, MemoryVecEnv, SB3VecEnv
 
-CONFIG_DIR = Path(__file__).parent / "configs"
+CONFIG_DIR = Path(__file__).parent.parent / "configs"
 RESIDUAL_WRAPPER = "training.residual.ResidualWrapper"
 VEC_BACKENDS = ("native", "subproc", "dummy")
 EVAL_SEED = 10_000
@@ -201,9 +201,9 @@ class TrainSpec:
     noise_std: float | None = None
     """Standard deviation of Gaussian action noise (``noise_type: normal``), off-policy."""
     memory: str | None = None
-    """What the agent remembers between steps (:data:`training.memory.MEMORY_KINDS`)."""
+    """What the agent remembers between steps (:data:`training.agents.memory.MEMORY_KINDS`)."""
     imitation: ImitationConfig | None = None
-    """Learning from an expert before RL (behaviour cloning, DAgger; :mod:`training.imitation`)."""
+    """Learning from an expert before RL (behaviour cloning, DAgger; :mod:`training.learning.imitation`)."""
 
     @classmethod
     def from_hyperparams(

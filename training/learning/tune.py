@@ -2,7 +2,7 @@
 
 Each trial samples hyperparameters from a search space, writes them over a base config
 (RL Zoo layout, default ``training/configs/<algo>.yml``) into ``<out>/trial_<n>/config.yml``
-and trains it with :func:`training.train.train` once per seed (``--seeds K``: seeds
+and trains it with :func:`training.learning.train.train` once per seed (``--seeds K``: seeds
 ``S .. S+K-1``, the same for every trial) into ``<out>/trial_<n>/seed_<s>/``. The trial's
 value is the mean over its seeds of the final evaluation (the run's ``summary.json``):
 ``final_eval_mean_return`` (``--metric return``, default) or ``final_eval_success_rate``
@@ -53,7 +53,10 @@ database. Give no ``--sampler-seed`` there, or a different one per machine: equa
 sample equal hyperparameters. Errors print the URL with its password hidden.
 
 On a Ray cluster, ``--ray [ADDRESS] --workers K`` runs K such workers as Ray tasks
-(:func:`tune_on_ray`, :mod:`training.cluster`) and summarizes the study at the end;
+(:func:`tune_on_ray`, each worker :func:`tune_worker`) and summarizes the study at the
+end. This is Optuna's own storage with Ray as the launcher, not Ray Tune's
+``OptunaSearch``: the study stays in the database, so it can be resumed, shared with
+workers outside Ray, and pruned on each evaluation as without Ray;
 ``--heartbeat-s`` and ``--grace-period-s`` set how soon a killed worker's trial is
 failed and queued again. Each trial records the ``worker`` (``host:pid``) that ran it
 in its user attributes.
@@ -85,11 +88,11 @@ from typing import Any
 import numpy as np
 import yaml
 
-from baselines.cluster import add_ray_argument
+from baselines.cluster import RayTarget, add_ray_argument, ray_runner
 from cmg_gym.io import jsonable, write_json, write_text
 
 ALGO_NAMES = ("ppo", "sac", "td3")
-CONFIG_DIR = Path(__file__).parent / "configs"
+CONFIG_DIR = Path(__file__).parent.parent / "configs"
 METRICS = {"return": "final_eval_mean_return", "success": "final_eval_success_rate"}
 """``--metric`` -> the ``summary.json`` entry a trial maximizes."""
 EVAL_LOG_KEYS = {"return": "eval/mean_reward", "success": "eval/success_rate"}
@@ -118,7 +121,7 @@ def read_space(path: str | os.PathLike[str], algo: str) -> dict[str, dict[str, A
     """The search space of a ``tune_<algo>.yml`` file: ``{hyperparameter: distribution}``,
     each distribution ``{"choices": [...]}``, ``{"float": [low, high], "log": bool}`` or
     ``{"int": [low, high], "log": bool}``. ``ValueError`` names the entry at fault."""
-    from training.agent_format import ALGOS
+    from training.agents.format import ALGOS
 
     p = Path(path)
     if not p.is_file():
@@ -185,7 +188,7 @@ def sample_params(trial: Any, space: dict[str, dict[str, Any]]) -> dict[str, Any
 
 def _python_text(value: Any) -> str:
     """``value`` as RL Zoo's ``policy_kwargs`` strings write it (what train reads back)."""
-    from training.agent_format import ACTIVATIONS
+    from training.agents.format import ACTIVATIONS
 
     if isinstance(value, dict):
         if all(isinstance(k, str) and k.isidentifier() for k in value):
@@ -245,7 +248,7 @@ def trial_hyperparams(
 
 
 def trial_report_callback(trial: Any, metric: str, step_offset: int = 0) -> Any:
-    """An SB3 callback for :func:`training.train.train` that reports each evaluation of
+    """An SB3 callback for :func:`training.learning.train.train` that reports each evaluation of
     the run's ``EvalCallback`` to ``trial`` (at step ``step_offset + num_timesteps``) and
     raises ``optuna.TrialPruned`` when the study's pruner says so.
 
@@ -422,7 +425,7 @@ class TrialRunner:
     eval_every: int | None
 
     def __call__(self, trial: Any) -> float:
-        from training.train import train
+        from training.learning.train import train
 
         hp = trial_hyperparams(
             self.algo, self.base, sample_params(trial, self.space), self.policy_kwargs
@@ -540,7 +543,7 @@ def tune(
     import optuna
     from optuna.trial import TrialState
 
-    from training.train import TrainSpec, default_config_path, read_env_config
+    from training.learning.train import TrainSpec, default_config_path, read_env_config
 
     _choice("algo", algo, ALGO_NAMES)
     trials = _check_int("trials", trials, 1)
@@ -835,7 +838,7 @@ def tune_on_ray(
     algo: str, ray: bool | str, workers: int | None = None, **kwargs: Any
 ) -> dict[str, Any]:
     """:func:`tune` with its trials run by ``workers`` search workers on Ray
-    (:func:`training.cluster.tune_workers`; default one per CPU of the cluster).
+    (:func:`tune_workers`; default one per CPU of the cluster).
 
     The driver first opens the study (checking every argument and the study's settings,
     with no trial run), then starts the workers, each the search loop of :func:`tune`
@@ -843,7 +846,6 @@ def tune_on_ray(
     ``best.yml``. ``storage`` must be a database server the workers reach when ``ray``
     is a cluster address (an SQLite file is one machine's).
     """
-    from training.cluster import tune_workers
 
     if workers is not None:
         workers = _check_int("workers", workers, 1)
@@ -864,3 +866,24 @@ def tune_on_ray(
     summary = tune(algo, **kwargs, run=False)
     summary["workers"] = count
     return summary
+
+
+# -- search workers on Ray ----------------------------------------------------------------------
+
+
+def tune_worker(kwargs: dict[str, Any]) -> dict[str, Any]:
+    """One search worker (the Ray task of :func:`tune_workers`): :func:`tune`
+    with these arguments, its progress lines printed (Ray shows them in the driver)."""
+    return tune(**kwargs, log=lambda line: print(line, flush=True))
+
+
+def tune_workers(
+    ray: RayTarget, workers: int | None, kwargs: dict[str, Any]
+) -> tuple[list[dict[str, Any]], int]:
+    """``workers`` search workers (default: one per CPU of the cluster) as Ray tasks,
+    each :func:`tune_worker` with ``kwargs``; returns their summaries and the count."""
+    if not ray:
+        raise ValueError("--workers: search workers run on Ray; add --ray")
+    with ray_runner(ray, progress=False) as run:
+        count = workers if workers is not None else max(run.cluster_cpus(), 1)
+        return run.map(tune_worker, [(kwargs,)] * count, desc="tune workers"), count

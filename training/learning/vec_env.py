@@ -24,7 +24,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 )
 
 import cmg_gym  # noqa: F401  (registers the env ids)
-from training.memory import Memory
+from training.agents.memory import Memory
 
 ENV_ID = "CMGSlew-v0"
 """The default env id (every cmg-gym env id with a native batched twin works)."""
@@ -134,8 +134,8 @@ class SB3VecEnv(VecEnv):
 
 
 class MemoryVecEnv(VecEnvWrapper):
-    """Observations as a :class:`training.memory.Memory` of ``kind`` gives them to the
-    network (the training env of :class:`training.memory.MemoryPolicy`); a
+    """Observations as a :class:`training.agents.memory.Memory` of ``kind`` gives them to the
+    network (the training env of :class:`training.agents.memory.MemoryPolicy`); a
     ``terminal_observation`` info is the ended episode's input at its last step."""
 
     def __init__(self, venv: VecEnv, kind: str) -> None:

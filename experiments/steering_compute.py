@@ -1,15 +1,15 @@
 """Compute per episode: the learned steering agent against the re-planning reference
-(issue target: at least 100x less), measured in one run on the same 50 random slews.
+(target: at least 100x less), measured in one run on the same 50 random slews.
 
 The agent's compute is what replaces the planner: its network (``predict``, the compiled
-path of ``training.inference``) plus the steering law the env runs for it each step
+path of ``training.agents.inference``) plus the steering law the env runs for it each step
 (``SteeringLaw.command`` and ``rates``: the Eq. 18 torque, pseudoinverse, null vector,
 Eq. 19 home term). The reference's is its ``predict``, which holds the plan, the
 tracking law and the SLSQP re-planning. Physics is excluded on both sides. For
 comparison the same agent's network is also timed as SB3's torch policy (one thread),
 how it acted before the compiled path.
 
-    python scripts/steering_compute.py [--agent DIR] [--episodes 50] [--seed 424242]
+    python experiments/steering_compute.py [--agent DIR] [--episodes 50] [--seed 424242]
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ from baselines import steering_env
 from baselines.evaluation import evaluate
 from baselines.policies import make_policy
 from cmg_gym.config import SlewConfigV1, make_config
-from training.agent_format import read_agent
-from training.agents import load_policy
+from training.agents.format import read_agent
+from training.agents.loading import load_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -9,7 +9,7 @@ reward and one run per removed term, two at a time on 2 cores, ~13 min each)::
     cmg-gym train --algo ppo --config training/configs/ablation/ppo_v1_<term>.yml \
         --seed 10 --timesteps 10000000 --max-minutes 16 --out runs/abl_<term> --no-progress
 
-then ``python scripts/ablation.py runs/abl_*``: each run is evaluated with
+then ``python experiments/ablation.py runs/abl_*``: each run is evaluated with
 ``cmg-gym evaluate`` on the held-out seeds 424242.. (50 episodes) on the ``+-40 deg``
 yaw offsets and on random slews; the JSON goes to ``<run>/ablation_<scenario>.json``
 (kept: a second call only prints the table).

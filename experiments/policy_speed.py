@@ -1,5 +1,5 @@
 """A trained agent's policy step, and its share of an evaluation, measured in one run
-(issue targets: at most 20 us per deterministic predict on one observation; less time
+(targets: at most 20 us per deterministic predict on one observation; less time
 in the policy than in the env step when ``cmg-gym evaluate`` runs one episode at a time).
 
 Part 1, the policy step: per agent, the time of one ``predict`` on one observation by
@@ -18,7 +18,7 @@ Part 3 (``--metrics N``): every shipped agent N episodes in its own env and scen
 through both paths: the success rates, and how far float32 rounding of the other forward
 pass moves the continuous metrics.
 
-    python scripts/policy_speed.py [--agents ppo_v1_s1 tests/data/agents/sac] [--episodes 5] [--metrics 20]
+    python experiments/policy_speed.py [--agents ppo_v1_s1 tests/data/agents/sac] [--episodes 5] [--metrics 20]
 """
 
 from __future__ import annotations
@@ -36,10 +36,10 @@ import torch
 
 import baselines  # noqa: F401  (registers CMGSteering-v0)
 from baselines.evaluation import evaluate
-from training.agent_format import POLICY_CLASSES, ObsNormalization, export_agent, read_agent
-from training.agents import PRETRAINED_DIR, load_policy
-from training.inference import ActorSpec, rounding_bound
-from training.memory import MemoryPolicy
+from training.agents.format import POLICY_CLASSES, ObsNormalization, export_agent, read_agent
+from training.agents.inference import ActorSpec, rounding_bound
+from training.agents.loading import PRETRAINED_DIR, load_policy
+from training.agents.memory import MemoryPolicy
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -189,7 +189,7 @@ def evaluation_split(agents: dict[str, Path], episodes: int) -> None:
 
 def _with_base(compiled: Any, path: Path) -> Any:
     """SB3's policy in the place of the compiled one (inside the residual policy if any)."""
-    from training.residual_policy import ResidualPolicy
+    from training.agents.residual import ResidualPolicy
 
     if isinstance(compiled, MemoryPolicy):  # the same memory around SB3's network
         return MemoryPolicy(_with_base(compiled.inner, path), compiled.memory.kind)
@@ -202,7 +202,7 @@ def _with_base(compiled: Any, path: Path) -> Any:
 def metric_shifts(episodes: int) -> None:
     """Every shipped agent in its own env and scenario, through the compiled path and
     through SB3's policy: success rates and the largest change of continuous metrics."""
-    from training.agents import shipped_agents
+    from training.agents.loading import shipped_agents
 
     print(f"\nevery shipped agent, {episodes} episodes (seeds 0..) in its own env: compiled "
           "path against SB3's policy")  # fmt: skip

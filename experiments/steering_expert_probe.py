@@ -8,7 +8,7 @@ term is subtracted, ``a = (n_hat . sigma_dot_ref - base) / max_null_rate``. If t
 null motion were what keeps ``m`` high, this "expert" would show it, and a student could
 learn it; the reference itself (CMGSlew-v1, same episodes) and action 0 are printed beside::
 
-    .venv/bin/python scripts/steering_expert_probe.py --episodes 50 --seed 7000
+    .venv/bin/python experiments/steering_expert_probe.py --episodes 50 --seed 7000
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Two ways to run ``cmg-gym tune``'s trials on Ray, measured side by side in one run.
 
 1. Optuna's storage with Ray as the launcher (what ``cmg-gym tune --ray`` does):
-   ``--workers`` search workers, each ``training.tune.tune``'s loop on the study database.
+   ``--workers`` search workers, each ``training.learning.tune.tune``'s loop on the study database.
 2. Ray Tune with its ``OptunaSearch`` searcher on a study in the same kind of database:
    the driver asks Optuna for each trial's point (our search space, define-by-run) and
    Ray Tune runs each trial as a Tune trial of the same objective.
@@ -10,7 +10,7 @@ Both run the same tiny trials (the same base config, space and steps) on a local
 instance of ``--cpus`` CPUs, two at a time, and the script prints the wall time and the
 time per trial of each::
 
-    .venv/bin/python scripts/tune_launchers.py --trials 6 --timesteps 1024
+    .venv/bin/python experiments/tune_launchers.py --trials 6 --timesteps 1024
 
 Writes only under ``--out`` (default a temporary directory). Ray Tune needs the
 ``rllib`` extra's packages (pandas, pyarrow, tensorboardX).
@@ -50,7 +50,7 @@ SPACE = {
 
 def define_by_run(trial, search: dict) -> None:
     """The search space for ``OptunaSearch``: the same points as ``cmg-gym tune``'s."""
-    from training.tune import sample_params
+    from training.learning.tune import sample_params
 
     sample_params(trial, search)
 
@@ -59,8 +59,8 @@ def tune_trial(config: dict, base: dict, out: str, steps: int) -> None:
     """A Ray Tune trial: the same run as a ``cmg-gym tune`` trial, its value reported."""
     from ray import tune as ray_tune
 
-    from training.train import TrainSpec, train
-    from training.tune import trial_hyperparams
+    from training.learning.train import TrainSpec, train
+    from training.learning.tune import trial_hyperparams
 
     spec = TrainSpec.from_hyperparams("ppo", base, env_id="CMGSlew-v0")
     hp = trial_hyperparams("ppo", base, config, spec.algo_kwargs.get("policy_kwargs") or {})
@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     from ray import tune as ray_tune
     from ray.tune.search.optuna import OptunaSearch
 
-    from training.tune import open_storage, read_space, tune_on_ray
+    from training.learning.tune import open_storage, read_space, tune_on_ray
 
     out = Path(args.out or tempfile.mkdtemp(prefix="tune-launchers-")).resolve()
     out.mkdir(parents=True, exist_ok=True)

@@ -2,11 +2,11 @@
 
 ``cmg-gym benchmark --policy DIR`` runs every classical policy beside an agent on the
 benchmark's held-out seeds; this is the quick loop for tuning a student on other seeds:
-each agent runs the benchmark's job (``training.benchmark.run_level``) at each
+each agent runs the benchmark's job (``training.evaluation.benchmark.run_level``) at each
 ``FAMILY:LEVEL``, episode ``i`` seeded ``--seed + i``, and one markdown row of success
 rates per agent is printed::
 
-    .venv/bin/python scripts/family_levels.py runs/fam3_s0 training/pretrained/ppo_families_student_s1 \\
+    .venv/bin/python experiments/family_levels.py runs/fam3_s0 training/pretrained/ppo_families_student_s1 \\
         --seed 7000 --episodes 40 --json out.json
 """
 
@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     levels = args.level or [_level(x) for x in DEFAULT_LEVELS]
 
     from baselines.families import FAMILIES
-    from training.benchmark import agent_spec, run_level
+    from training.evaluation.benchmark import agent_spec, run_level
 
     results: dict[str, dict[str, dict]] = {}
     for agent in args.agents:

@@ -5,8 +5,8 @@ as Ray tasks on a local instance of ``--cpus`` CPUs, checks that every number is
 same, and prints the episodes per second of each and their ratio (the target: >= 1.7x on
 2 CPUs at 200 episodes per level of the default grid)::
 
-    .venv/bin/python scripts/ray_campaign.py --episodes 200            # the target's grid
-    .venv/bin/python scripts/ray_campaign.py --episodes 40 --no-agents --json out.json
+    .venv/bin/python experiments/ray_campaign.py --episodes 200            # the target's grid
+    .venv/bin/python experiments/ray_campaign.py --episodes 40 --no-agents --json out.json
 
 The Ray side's time is the campaign's alone; the instance's start-up (a few seconds, once
 per command) is printed beside it. Nothing is written but ``--json``.
@@ -42,12 +42,12 @@ def main(argv: list[str] | None = None) -> int:
     import ray
 
     from baselines.campaign import DEFAULT_CHUNK_EPISODES
-    from training.benchmark import benchmark
+    from training.evaluation.benchmark import benchmark
 
     grid = {
         "families": args.family, "agents": args.agents, "episodes": args.episodes,
         "chunk_episodes": args.chunk_episodes or DEFAULT_CHUNK_EPISODES, "out": None,
-        "progress": False, "command": " ".join(["scripts/ray_campaign.py", *sys.argv[1:]]),
+        "progress": False, "command": " ".join(["experiments/ray_campaign.py", *sys.argv[1:]]),
     }  # fmt: skip
     load = os.getloadavg()[0]
     began = time.monotonic()

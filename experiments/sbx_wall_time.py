@@ -4,7 +4,7 @@ Trains SBX's SAC with the config of the ``sac`` agents (retired from training/pr
 ``sac`` is kept as test data in tests/data/agents) (``training/configs/sac.yml``:
 CMGSlew-v0, yaw offsets, 4 native batched envs, observations normalized, 128x128, one
 gradient step per env step), the env built as ``cmg-gym train`` builds it. Every
-``--eval-every`` steps the model is exported to the safe format (``training.sbx``) and
+``--eval-every`` steps the model is exported to the safe format (``training.agents.sbx``) and
 evaluated on the training's fixed evaluation set (16 episodes from seed 10000, as
 ``summary.json``'s ``final_eval_success_rate``) and on the paper's slew (the agents'
 target: within 1 deg, at rest, ``min m > 0.1``), through the compiled path. Stops when
@@ -16,7 +16,7 @@ own time excluded) and the steps per second.
 ``--sb3`` trains SB3's SAC the same way instead, for a throughput figure under the same
 machine load (the SAC agents' wall times were measured under other loads).
 
-    python scripts/sbx_wall_time.py [--seed 1] [--max-minutes 35] [--json PATH] [--sb3]
+    python experiments/sbx_wall_time.py [--seed 1] [--max-minutes 35] [--json PATH] [--sb3]
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecNormalize
 
 from cmg_gym.io import write_json
-from training.train import (
+from training.learning.train import (
     EVAL_SEED,
     TrainSpec,
     default_config_path,
@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> None:
         import torch
         from stable_baselines3 import SAC
 
-        from training.agent_format import model_exporter
+        from training.agents.format import model_exporter
 
         torch.set_num_threads(1)
         model = SAC(spec.policy, venv, device="cpu", **kwargs)
@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> None:
         )
         from sbx import SAC
 
-        from training.sbx import export_sbx_sac
+        from training.agents.sbx import export_sbx_sac
 
         model = SAC(spec.policy, venv, **kwargs)
 

@@ -1,7 +1,7 @@
-"""The nominal agents' targets (issue: agents that learn from the expert), every training
+"""The nominal agents' targets (the nominal targets of learning from the expert), every training
 seed, beside the reference on the same episodes.
 
-    python scripts/agent_targets.py AGENT_DIR [AGENT_DIR ...] [--seed S] [--episodes 50]
+    python experiments/agent_targets.py AGENT_DIR [AGENT_DIR ...] [--seed S] [--episodes 50]
 
 Each agent (a run directory or a shipped agent, all seeds of one config or several) is
 evaluated in its own env id with its own env kwargs on random slews and on the paper's
@@ -24,7 +24,7 @@ import numpy as np
 from baselines.evaluation import evaluate
 from baselines.policies import make_policy
 from cmg_gym.io import write_json
-from training.agents import acting_env, load_policy, trained_env
+from training.agents.loading import acting_env, load_policy, trained_env
 
 SCENARIOS = ("random", "paper_yaw_offset")
 
