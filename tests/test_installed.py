@@ -9,6 +9,7 @@ catches a missing file. Needs PyPI (or pip's cache) for the core dependencies.
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -34,8 +35,18 @@ def _run(cmd: list[str], cwd: Path, timeout: float = 900) -> subprocess.Complete
 
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    # Built from a copy of the tracked files, as from a fresh clone: nothing untracked
+    # gets in, and the build leaves no build/ or egg-info behind in the tree.
+    tree = tmp_path_factory.mktemp("tree")
+    files = subprocess.run(
+        ["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, check=True
+    ).stdout.decode().split("\0")
+    for name in filter(None, files):
+        if (ROOT / name).is_file():
+            (tree / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ROOT / name, tree / name)
     out = tmp_path_factory.mktemp("dist")
-    done = _run([sys.executable, "-m", "build", "--wheel", "--outdir", str(out), str(ROOT)], out)
+    done = _run([sys.executable, "-m", "build", "--wheel", "--outdir", str(out), str(tree)], out)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     (found,) = out.glob("cmg_gym-*.whl")
     return found

@@ -89,9 +89,17 @@ EVAL_SEED = 10_000
 """Seed of the fixed evaluation set (disjoint from training seeds 0..n_envs-1)."""
 
 
+DEFAULT_CONFIGS = {"ppo": "ppo_v1"}
+"""Configs used when none is given, where it is not ``<algo>.yml``: PPO's is the shipped
+nominal agents' (CMGSlew-v1); ``ppo.yml`` is the retired CMGSlew-v0 one."""
+
+
 def default_config_path(algo: str, residual: bool) -> Path:
-    """``training/configs/<algo>[_residual].yml``."""
-    return CONFIG_DIR / f"{algo}{'_residual' if residual else ''}.yml"
+    """``training/configs/<algo>_residual.yml``, else :data:`DEFAULT_CONFIGS`'s or
+    ``<algo>.yml``."""
+    if residual:
+        return CONFIG_DIR / f"{algo}_residual.yml"
+    return CONFIG_DIR / f"{DEFAULT_CONFIGS.get(algo, algo)}.yml"
 
 
 def read_env_config(path: str | os.PathLike[str]) -> tuple[str, dict[str, Any]]:
