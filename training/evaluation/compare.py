@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from baselines.campaign import one_blas_thread
 from baselines.evaluation import (
     ENV_KWARGS,
     MIN_MEASURE_TARGET,
@@ -283,30 +284,33 @@ def compare(
                 stacklevel=2,
             )
     bar = tqdm(jobs, desc="compare", unit="eval", disable=not progress)
-    for (name, kind, source), scenario in bar:
-        bar.set_postfix_str(f"{name} on {scenario}")
-        env_scenario = "paper" if scenario == "sweep" else scenario
-        key = (name, env_scenario)
-        if key not in built:
-            built[key] = make_policy(source, dataclasses.replace(config, scenario=env_scenario))
-        policy = built[key]
-        env_id = env_ids.get(name, ENV_ID)
-        if scenario == "sweep":
-            sweep[name] = evaluate(
-                policy, "paper", len(sweep_opts), seed, options=sweep_opts, progress=False,
+    # One BLAS thread, as every chunk of a campaign runs: the re-planning reference's SLSQP
+    # picks its optimum by a few ulps of its linear algebra, which thread counts change.
+    with one_blas_thread():
+        for (name, kind, source), scenario in bar:
+            bar.set_postfix_str(f"{name} on {scenario}")
+            env_scenario = "paper" if scenario == "sweep" else scenario
+            key = (name, env_scenario)
+            if key not in built:
+                built[key] = make_policy(source, dataclasses.replace(config, scenario=env_scenario))
+            policy = built[key]
+            env_id = env_ids.get(name, ENV_ID)
+            if scenario == "sweep":
+                sweep[name] = evaluate(
+                    policy, "paper", len(sweep_opts), seed, options=sweep_opts, progress=False,
+                    policy_name=name, env_id=env_id,
+                )  # fmt: skip
+                continue
+            n = 1 if scenario == "paper" else episodes
+            result = evaluate(
+                policy, scenario, n, seed, progress=False, record=scenario == "paper",
                 policy_name=name, env_id=env_id,
             )  # fmt: skip
-            continue
-        n = 1 if scenario == "paper" else episodes
-        result = evaluate(
-            policy, scenario, n, seed, progress=False, record=scenario == "paper",
-            policy_name=name, env_id=env_id,
-        )  # fmt: skip
-        if scenario == "paper":
-            paper[name] = result
-        else:
-            per_episode[(name, scenario)] = result.episodes
-        rows.append(_row(name, kind, scenario, result, env_id))
+            if scenario == "paper":
+                paper[name] = result
+            else:
+                per_episode[(name, scenario)] = result.episodes
+            rows.append(_row(name, kind, scenario, result, env_id))
 
     agent_names = [names[p] for p in agent_paths]
     traj_png = fig_dir / "compare_paper_trajectories.png"
