@@ -1,10 +1,20 @@
 """``cmg-gym evaluate``: one policy on one scenario, per-episode and aggregate numbers.
 
-``--policy`` is a classical name (:data:`baselines.policies.POLICY_NAMES`) or
-anything a loader of the ``cmg_gym.policy_loaders`` entry-point group accepts
-(training registers its agent directories, and SB3 zips with ``--trust``). Loaders
-are tried in name order; each raises ``ValueError`` or ``FileNotFoundError`` for
-what it does not take.
+``--policy`` is a classical name (:mod:`baselines.registry`, the names ``compare`` and
+``benchmark`` take too) or anything a loader of the ``cmg_gym.policy_loaders``
+entry-point group accepts (training registers its agent directories, and SB3 zips with
+``--trust``). Loaders are tried in name order; each raises ``ValueError`` or
+``FileNotFoundError`` for what it does not take.
+
+``--family F --level I`` runs a classical policy on level ``I`` (an index into the
+family's levels, 0 the nominal one) of a task family of :mod:`baselines.families` as
+the benchmark runs that cell: the level's env kwargs and scenario, its reset options
+(the ``yaw_offset`` family), the policy built for the level (``gsr_tuned`` with that
+level's gains, :data:`baselines.families.TUNED_GAINS`; without ``--family`` it has the
+paper's gains and is ``gsr``), in the benchmark's env id, seeds and episodes unless
+``--env-id``, ``--seed`` or ``--episodes`` say otherwise. So ``cmg-gym evaluate
+--policy gsr_tuned --family disturbance --level 3`` gives the numbers of that cell of
+``cmg-gym benchmark``. ``--env-kwarg`` goes on top of the level's kwargs.
 
 A loader is called ``loader(spec, config)``, with the keywords ``env_id``, ``trust``
 and ``allow_env_mismatch`` added when its signature takes them. A loader may carry
@@ -41,8 +51,16 @@ from baselines.campaign import (
 )
 from baselines.cluster import add_ray_argument, runner
 from baselines.evaluation import ENV_KWARGS, EvaluationResult, evaluate, yaw_offset_options
-from baselines.policies import POLICY_NAMES, make_policy
+from baselines.families import (
+    BENCHMARK_ENV_ID,
+    BENCHMARK_EPISODES,
+    BENCHMARK_SEED,
+    FAMILIES,
+    Family,
+)
+from baselines.policies import make_policy
 from baselines.policy import Policy
+from baselines.registry import POLICIES, policy_names, unknown_policy_reason
 from cmg_gym.config import SlewConfig
 from cmg_gym.scenarios import SCENARIOS
 
@@ -86,7 +104,7 @@ def _loaders() -> list[tuple[str, Any]]:
 def agent_env(spec: str) -> tuple[str, dict[str, Any]] | None:
     """``(env_id, env_kwargs)`` the agent ``spec`` was trained with, from the first loader
     whose ``trained_env`` knows it; ``None`` if none does (or it is a classical name)."""
-    if spec in POLICY_NAMES:
+    if spec in POLICIES:
         return None
     for _, loader in _loaders():
         reader = getattr(loader, "trained_env", None)
@@ -112,15 +130,26 @@ def _call(loader: Any, spec: str, config: Any, options: dict[str, Any]) -> Polic
     return loader(spec, config, **kwargs)
 
 
-def load_policy(spec: str, config: SlewConfig, **options: Any) -> tuple[Policy, str]:
+def load_policy(
+    spec: str,
+    config: SlewConfig,
+    *,
+    family: str | Family | None = None,
+    level: float | None = None,
+    **options: Any,
+) -> tuple[Policy, str]:
     """A classical policy by name, or one from the first loader that accepts ``spec``.
 
+    ``family`` and ``level`` (a level value): the classical policy built for that family
+    level (:func:`baselines.policies.make_policy`); an agent is refused with them.
     ``options`` (``env_id``, ``trust``, ``allow_env_mismatch``) go to the loaders that
     take them. Returns the policy and a label. ``ValueError`` says which names and
     loaders were tried and why each declined.
     """
-    if spec in POLICY_NAMES:
-        return make_policy(spec, config), spec
+    if spec in POLICIES:
+        return make_policy(spec, config, family=family, level=level), spec
+    if family is not None:
+        raise ValueError(_family_needs_classical(spec))
     reasons = []
     for name, loader in _loaders():
         if isinstance(loader, ImportError):
@@ -132,9 +161,39 @@ def load_policy(spec: str, config: SlewConfig, **options: Any) -> tuple[Policy, 
             reasons.append(f"{name}: {exc}")
     tried = "; ".join(reasons) if reasons else "no loaders are installed"
     raise ValueError(
-        f"policy: {spec!r} is not a classical policy ({', '.join(POLICY_NAMES)}) and no "
-        f"policy loader accepted it (cmg_gym.policy_loaders: {tried})"
+        f"policy: {unknown_policy_reason(spec)}, and no policy loader accepted it "
+        f"(cmg_gym.policy_loaders: {tried})"
     )
+
+
+def _family_needs_classical(spec: str) -> str:
+    return (
+        f"--family: only for a classical policy; {unknown_policy_reason(spec)} (an agent on "
+        "a family level: cmg-gym benchmark --policy PATH --family NAME)"
+    )
+
+
+def _levels_text(family: Family) -> str:
+    listed = ", ".join(f"{i} -> {v:g}" for i, v in enumerate(family.levels))
+    return f"{family.name}'s levels ({family.parameter}): {listed}"
+
+
+def family_cell(family: str | None, level: int | None) -> tuple[Family, float] | None:
+    """``(Family, level value)`` of ``--family NAME --level INDEX``, ``None`` for neither;
+    ``ValueError`` naming the flag for an unknown family, a missing or out-of-range
+    index, or a level without a family."""
+    if family is None:
+        if level is not None:
+            raise ValueError(f"--level: needs --family (one of {', '.join(FAMILIES)})")
+        return None
+    if family not in FAMILIES:
+        raise ValueError(f"--family: unknown {family!r}; known: {', '.join(FAMILIES)}")
+    fam = FAMILIES[family]
+    if level is None:
+        raise ValueError(f"--level: --family {family} needs a level index; {_levels_text(fam)}")
+    if isinstance(level, bool) or not isinstance(level, int) or not 0 <= level < len(fam.levels):
+        raise ValueError(f"--level: index {level!r} out of range; {_levels_text(fam)}")
+    return fam, float(fam.levels[level])
 
 
 def _fmt(value: Any, spec: str = ".3g") -> str:
@@ -193,8 +252,15 @@ def _env_config(env_id: str, scenario: str, env_kwargs: dict[str, Any]) -> Any:
         env.close()
 
 
-def _load_for_chunk(spec: str, config: SlewConfig, options: dict[str, Any]) -> Policy:
-    return load_policy(spec, config, **options)[0]
+def _load_for_chunk(
+    spec: str,
+    config: SlewConfig,
+    options: dict[str, Any],
+    family: str | None = None,
+    level: float | None = None,
+) -> Policy:
+    # the family by name: a Family holds lambdas, and a Ray worker looks it up itself
+    return load_policy(spec, config, family=family, level=level, **options)[0]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -202,8 +268,29 @@ def run(args: argparse.Namespace) -> int:
     from cmg_gym.io import write_json
 
     overrides = parse_env_kwargs(args.env_kwarg)
+    cell = family_cell(args.family, args.level)
     env_id, scenario, env_kwargs = args.env_id, args.scenario, dict(overrides)
-    trained = agent_env(args.policy)
+    trained = None if cell is not None else agent_env(args.policy)
+    seed, episodes = args.seed, args.episodes
+    if cell is not None:
+        # The benchmark's cell (training.benchmark.run_chunk): the level's env and scenario,
+        # its env id, seeds and episodes unless told otherwise.
+        family, value = cell
+        if args.policy not in POLICIES:
+            raise ValueError(_family_needs_classical(args.policy))
+        if args.yaw_offsets_deg is not None:
+            raise ValueError("--yaw-offsets-deg: not with --family (the family sets the start)")
+        if scenario is not None and scenario != family.scenario:
+            raise ValueError(
+                f"--scenario: --family {family.name} runs scenario {family.scenario!r}, got "
+                f"{scenario!r}"
+            )
+        env_id = env_id or BENCHMARK_ENV_ID
+        scenario = family.scenario
+        env_kwargs = {**family.kwargs(value), **overrides}
+        seed = BENCHMARK_SEED if seed is None else seed
+        episodes = BENCHMARK_EPISODES if episodes is None else episodes
+    seed = 0 if seed is None else seed
     if trained is not None:
         trained_kwargs = dict(trained[1])
         trained_scenario = trained_kwargs.pop("scenario", None)
@@ -214,7 +301,10 @@ def run(args: argparse.Namespace) -> int:
     scenario = scenario or "paper"
     config = _env_config(env_id, scenario, env_kwargs)
     options = None
-    episodes = args.episodes
+    if cell is not None and cell[0].options is not None:
+        if episodes < 1:
+            raise ValueError(f"--episodes: must be >= 1, got {episodes}")
+        options = cell[0].options(cell[1], episodes)
     if args.yaw_offsets_deg is not None:
         if scenario not in ("paper", "paper_yaw_offset"):
             raise ValueError("--yaw-offsets-deg: only for the paper scenarios")
@@ -231,7 +321,8 @@ def run(args: argparse.Namespace) -> int:
         "trust": args.trust,
         "allow_env_mismatch": args.allow_env_mismatch,
     }
-    policy, label = load_policy(args.policy, config, **loading)
+    family_name, level = (cell[0].name, cell[1]) if cell is not None else (None, None)
+    policy, label = load_policy(args.policy, config, family=family_name, level=level, **loading)
     episodes = episodes if episodes is not None else 10
     if args.ray is None and episodes <= check_chunk_episodes(args.chunk_episodes):
         with one_blas_thread():  # as every chunk of a campaign runs
@@ -239,7 +330,7 @@ def run(args: argparse.Namespace) -> int:
                 policy,
                 scenario,
                 episodes,
-                args.seed,
+                seed,
                 env_kwargs=env_kwargs,
                 progress=not args.no_progress,
                 options=options,
@@ -250,10 +341,12 @@ def run(args: argparse.Namespace) -> int:
         # Each chunk loads its own copy where it runs (the policy above checked the spec).
         with runner(args.ray, progress=not args.no_progress) as run:
             result = evaluate_campaign(
-                functools.partial(_load_for_chunk, args.policy, config, loading),
+                functools.partial(
+                    _load_for_chunk, args.policy, config, loading, family_name, level
+                ),
                 scenario,
                 episodes,
-                args.seed,
+                seed,
                 chunk_episodes=args.chunk_episodes,
                 runner=run,
                 env_kwargs=env_kwargs,
@@ -261,10 +354,26 @@ def run(args: argparse.Namespace) -> int:
                 policy_name=label,
                 env_id=env_id,
             )
+    data = result.to_dict()
+    if cell is not None:
+        data.update(family=family_name, level=level, level_index=args.level)
+        print(f"family {family_name}, level {args.level}: {cell[0].parameter} = {level:g}")
+    gains = _gains(policy)
+    if gains:
+        print(f"{args.policy}: {gains}")
     print(summary(result))
     if args.json:
-        print(f"wrote {write_json(args.json, result.to_dict())}")
+        print(f"wrote {write_json(args.json, data)}")
     return 0
+
+
+def _gains(policy: Policy) -> str:
+    """The regulator's gains, printed so a user sees which ``gsr_tuned`` ran."""
+    from baselines.policies import RegulatorPolicy
+
+    if not isinstance(policy, RegulatorPolicy):
+        return ""
+    return f"k {policy.k:g}, k1 {policy.k1:g}, momentum_fraction {policy.momentum_fraction}"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -282,7 +391,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--policy",
         required=True,
-        help=f"{', '.join(POLICY_NAMES)}, or a path a policy loader accepts (an agent directory)",
+        help=f"{', '.join(policy_names())}, or a path a policy loader accepts (an agent "
+        "directory); gsr_tuned has the gains of --family/--level (baselines.families."
+        "TUNED_GAINS), without them the paper's (it is then gsr)",
+    )
+    p.add_argument(
+        "--family",
+        default=None,
+        metavar="NAME",
+        help=f"a benchmark task family ({', '.join(FAMILIES)}), with --level: run a classical "
+        "policy as the benchmark runs that cell (the level's env kwargs, scenario and reset "
+        f"options; default env id {BENCHMARK_ENV_ID}, seed {BENCHMARK_SEED}, "
+        f"{BENCHMARK_EPISODES} episodes)",
+    )
+    p.add_argument(
+        "--level",
+        type=int,
+        default=None,
+        metavar="INDEX",
+        help="index into the --family's levels, 0 the nominal one (e.g. --family disturbance "
+        "--level 3: 3 N m)",
     )
     p.add_argument(
         "--scenario",
@@ -290,8 +418,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"one of {', '.join(SCENARIOS)} (default: the agent's training scenario, else paper)",
     )
     p.add_argument("--env-id", default=None, help="env id (default: the agent's, else CMGSlew-v0)")
-    p.add_argument("--episodes", type=int, default=None, help="number of episodes (default 10)")
-    p.add_argument("--seed", type=int, default=0, help="seed of episode 0 (default 0)")
+    p.add_argument(
+        "--episodes", type=int, default=None,
+        help=f"number of episodes (default 10; {BENCHMARK_EPISODES} with --family)",
+    )  # fmt: skip
+    p.add_argument(
+        "--seed", type=int, default=None,
+        help=f"seed of episode 0 (default 0; {BENCHMARK_SEED} with --family)",
+    )  # fmt: skip
     p.add_argument(
         "--yaw-offsets-deg",
         type=float,

@@ -12,7 +12,10 @@ open-loop plan, Eq. 18 and Eq. 19); the reference re-planning from the measured
 state where the helper exists; the Eq. (18) regulator with each steering law of
 :mod:`baselines.steering`; and ``gsr_tuned``, the GSR-steered regulator with the gains
 a GNC engineer would choose for the family (documented per family in
-:data:`TUNED_GAINS`). The paper's gains stay the default everywhere else.
+:data:`TUNED_GAINS`). The paper's gains stay the default everywhere else, ``gsr_tuned``
+outside a family included (it is then ``gsr``). The policies are those of
+:mod:`baselines.registry`; ``cmg-gym evaluate --policy NAME --family F --level I`` runs
+one benchmark cell (the level's env, its reset options and this policy build).
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import numpy as np
 
 from baselines.evaluation import yaw_offset_options
 from baselines.policy import Policy
+from baselines.registry import build_policy, policy_names
 from cmg_gym.config import SlewConfig, make_config
 
 
@@ -221,6 +225,8 @@ arguments); ``agile`` scales the momentum budget with the maneuver time instead.
 def tuned_kwargs(family: str, level: float) -> dict[str, Any]:
     """``gsr_tuned``'s regulator arguments for a family level."""
     if family == "agile":
+        if not level > 0:
+            raise ValueError(f"level: agile's maneuver time must be > 0 s, got {level!r}")
         # the budget that makes the slew in T s: 0.35 of capacity in 150 s, scaled, capped
         return {"momentum_fraction": min(0.35 * 150.0 / level, 0.9)}
     return dict(TUNED_GAINS.get(family, {}))
@@ -248,38 +254,18 @@ def _agile_plan(maneuver_time: float) -> Any:
         return exc
 
 
-CLASSICAL = (
-    "reference",
-    "reference_replan",
-    "reference_no_null",
-    "pinv",
-    "sr",
-    "gsr",
-    "gradient",
-    "sda",
-    "gsr_tuned",
-    "pinv_fdi",
-)
-"""The classical policies of the benchmark."""
+CLASSICAL = policy_names("benchmark")
+"""The classical policies of the benchmark: the default line-up of :mod:`baselines.registry`."""
+
+BENCHMARK_ENV_ID = "CMGSlew-v1"
+"""The env id the benchmark runs the classical policies in (``training.benchmark``)."""
+BENCHMARK_SEED = 2_000_000
+"""The benchmark's first held-out seed: episode ``i`` of every level uses ``seed + i``."""
+BENCHMARK_EPISODES = 20
+"""The benchmark's episodes per level."""
 
 
 def classical_policy(name: str, family: Family, level: float, env_id: str = "CMGSlew-v0") -> Policy:
-    """The classical policy ``name`` built for a family level (nominal model)."""
-    from baselines.policies import RegulatorPolicy, make_policy
-
-    config = family.config(level, env_id)
-    if name == "gsr_tuned":
-        return RegulatorPolicy(config, "gsr", **tuned_kwargs(family.name, level))
-    if family.name == "agile" and name.startswith("reference"):
-        from baselines.reference import ReferencePolicy
-
-        plan = agile_plan(level)
-        kwargs = {"maneuver_time": level} if name == "reference_replan" else {}
-        if name == "reference_replan":
-            return make_policy("reference_replan", config, solution=plan, **kwargs)
-        return ReferencePolicy.for_config(config, null_motion=name == "reference", solution=plan)
-    if family.name == "sensing" and name == "reference_replan":
-        # re-plan on tracking errors above what the attitude bias alone explains
-        bias = config.sensing.attitude_bias_deg if config.sensing is not None else 0.0
-        return make_policy(name, config, error_threshold_deg=max(0.5, 2.0 * bias))
-    return make_policy(name, config)
+    """The classical policy ``name`` built for a family level (nominal model): the
+    registry's builder (:func:`baselines.registry.build_policy`) on that level's config."""
+    return build_policy(name, family.config(level, env_id), family, level)

@@ -5,7 +5,8 @@ Every policy here acts from CMGSlew-v0 observations alone and has SB3's
 ``stable_baselines3.common.evaluation.evaluate_policy``, :func:`baselines.evaluation.
 evaluate` and ``cmg-gym evaluate`` take them as they take a trained agent.
 
-``make_policy(name, config)`` builds one by name (:data:`POLICY_NAMES`):
+``make_policy(name, config)`` builds one by name (:data:`POLICY_NAMES`, the names of
+:mod:`baselines.registry`, which every command reads):
 
 * ``"pinv"``, ``"sr"``, ``"gsr"``, ``"gradient"``, ``"sda"``: :class:`RegulatorPolicy`,
   the attitude feedback of Eq. (18) with a constant target and zero reference rate
@@ -17,7 +18,10 @@ evaluate` and ``cmg-gym evaluate`` take them as they take a trained agent.
   steering after it (:class:`FaultTolerantRegulator`);
 * ``"reference_replan"``: the same, re-planning Eq. (8) from the measured state when
   the tracking error or ``m`` crosses a threshold
-  (``baselines.reference.ReplanningReferencePolicy``).
+  (``baselines.reference.ReplanningReferencePolicy``);
+* ``"gsr_tuned"``: the ``gsr`` regulator with the gains of a task-family level
+  (``make_policy("gsr_tuned", config, family="disturbance", level=3.0)``;
+  :data:`baselines.families.TUNED_GAINS`), the paper's gains without one.
 
 The regulator needs no open-loop reference: in the target frame the body attitude
 is ``conj(e)`` for the observed error quaternion ``e = conj(q) (x) q_target`` and
@@ -33,23 +37,15 @@ import numpy as np
 
 from baselines.feedback import tracking_torque, wrap_angle
 from baselines.policy import BatchedPolicy, Policy
-from baselines.steering import STEERING_LAWS, SteeringLaw, get_steering_law, limit_gimbal_rates
+from baselines.registry import build_policy, policy_names
+from baselines.steering import SteeringLaw, get_steering_law, limit_gimbal_rates
 from cmg_gym import physics
 from cmg_gym.config import SlewConfig, decode_observation
 from cmg_gym.params import CMGCluster
 
-POLICY_NAMES = (
-    "pinv",
-    "sr",
-    "gsr",
-    "gradient",
-    "sda",
-    "reference",
-    "reference_no_null",
-    "reference_replan",
-    "pinv_fdi",
-)
-"""Names accepted by :func:`make_policy` (and ``cmg-gym evaluate --policy``)."""
+POLICY_NAMES = policy_names()
+"""Names accepted by :func:`make_policy`, ``cmg-gym evaluate --policy``, ``compare`` and
+``benchmark``: those of :mod:`baselines.registry`, in its order."""
 
 _IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
@@ -276,23 +272,23 @@ class ConstantTorquePolicy(BatchedPolicy):
         return law.gimbal_rates
 
 
-def make_policy(name: str, config: SlewConfig, **kwargs: Any) -> Policy:
+def make_policy(
+    name: str,
+    config: SlewConfig,
+    *,
+    family: Any = None,
+    level: float | None = None,
+    **kwargs: Any,
+) -> Policy:
     """The classical policy ``name`` (one of :data:`POLICY_NAMES`) for the env ``config``.
 
-    ``kwargs`` go to :class:`RegulatorPolicy` for the steering-law names and to
-    ``ReferencePolicy.for_config`` for the reference names.
+    With ``family`` (a name of :data:`baselines.families.FAMILIES` or a ``Family``) and
+    ``level`` (a value of its difficulty, e.g. ``family="disturbance", level=3.0``), the
+    policy as the benchmark builds it for that level: ``gsr_tuned`` with that level's
+    gains (:data:`baselines.families.TUNED_GAINS`), the reference controller with a plan
+    for an ``agile`` level's maneuver time. Without them, ``gsr_tuned`` has the paper's
+    gains (it is then ``gsr``). ``kwargs`` go to :class:`RegulatorPolicy` for the
+    steering-law names and to ``ReferencePolicy.for_config`` for the reference names
+    (:mod:`baselines.registry` says how each name is built).
     """
-    if not isinstance(name, str) or name not in POLICY_NAMES:
-        raise ValueError(f"policy: unknown name {name!r}; known: {', '.join(POLICY_NAMES)}")
-    if not isinstance(config, SlewConfig):
-        raise ValueError(f"config: expected a SlewConfig, got {type(config).__name__}")
-    if name in STEERING_LAWS:
-        return RegulatorPolicy(config, name, **kwargs)
-    if name == "pinv_fdi":
-        return FaultTolerantRegulator(config, **kwargs)
-    # Lazily: the reference controller runs the paper's open-loop optimization.
-    from baselines.reference import ReferencePolicy, ReplanningReferencePolicy
-
-    if name == "reference_replan":
-        return ReplanningReferencePolicy.for_config(config, null_motion=True, **kwargs)
-    return ReferencePolicy.for_config(config, null_motion=name == "reference", **kwargs)
+    return build_policy(name, config, family, level, **kwargs)

@@ -10,7 +10,8 @@ where its success rate drops below 100% and below 50%.
 
 Each policy acts in its own env id with the family's env kwargs and reset options:
 
-* classical policies (:data:`baselines.families.CLASSICAL`, built for each level by
+* classical policies (:data:`baselines.families.CLASSICAL` by default, any name of
+  :mod:`baselines.registry` with ``--policy``, built for each level by
   :func:`baselines.families.classical_policy` from the nominal model) in
   ``CMGSlew-v1``; the numbers compared here (success, pointing, ``m``, drift, effort)
   do not depend on the env version, only the rewards do;
@@ -67,18 +68,27 @@ from baselines.campaign import (
 )
 from baselines.cluster import RayRunner, RayTarget, Runner, add_ray_argument, runner
 from baselines.evaluation import aggregate, evaluate
-from baselines.families import CLASSICAL, FAMILIES, Family, classical_policy
+from baselines.families import (
+    BENCHMARK_ENV_ID,
+    BENCHMARK_EPISODES,
+    BENCHMARK_SEED,
+    CLASSICAL,
+    FAMILIES,
+    Family,
+    classical_policy,
+)
 from baselines.policy import Policy
+from baselines.registry import POLICIES, policy_entry, unknown_policy_reason
 from cmg_gym.io import jsonable, read_json_object, write_json, write_text
 from cmg_gym.tasks import FEATURES
 
-DEFAULT_SEED = 2_000_000
+DEFAULT_SEED = BENCHMARK_SEED
 """First held-out seed: episode ``i`` of every level uses ``DEFAULT_SEED + i``."""
-DEFAULT_EPISODES = 20
+DEFAULT_EPISODES = BENCHMARK_EPISODES
 QUICK_EPISODES = 4
 QUICK_CLASSICAL = ("reference", "gsr", "gsr_tuned")
 """The classical policies of ``--quick``."""
-CLASSICAL_ENV_ID = "CMGSlew-v1"
+CLASSICAL_ENV_ID = BENCHMARK_ENV_ID
 PROTOCOL_KWARGS = ("success_attitude_deg", "success_rate", "terminate_on_singularity")
 """Env kwargs that set the success rule and episode end: an agent's training values
 are dropped, so it is scored by the env defaults like every other policy."""
@@ -123,20 +133,9 @@ DEFAULT_EXCLUSIONS: dict[str, dict[str, str]] = {
 """Policy -> family -> why the default run leaves that family out for it (a policy named
 explicitly, ``--policy NAME``, runs on every family)."""
 
-CLASSICAL_DESCRIPTIONS = {
-    "reference": "the paper's controller: its open-loop plan (Eq. 8) tracked by the Lyapunov "
-    "law (Eq. 18) with null motion (Eq. 19)",
-    "reference_replan": "the same, re-planning from the measured state when the tracking error "
-    "or m crosses a threshold",
-    "reference_no_null": "the paper's controller without null motion",
-    "pinv": "Eq. (18) regulator (saturated body rate), Moore-Penrose pseudoinverse steering",
-    "sr": "Eq. (18) regulator, singularity-robust inverse",
-    "gsr": "Eq. (18) regulator, generalized singularity-robust inverse",
-    "gradient": "Eq. (18) regulator, local gradient null motion",
-    "sda": "Eq. (18) regulator, singular direction avoidance",
-    "gsr_tuned": "Eq. (18) regulator with GSR and the gains tuned per family "
-    "(`baselines.families.TUNED_GAINS`)",
-}
+CLASSICAL_DESCRIPTIONS = {name: entry.description for name, entry in POLICIES.items()}
+"""Name -> one-line description of the built-in classical policies (kept for callers; the
+descriptions live in :mod:`baselines.registry`)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -167,17 +166,14 @@ class PolicySpec:
 
 
 def classical_spec(name: str) -> PolicySpec:
-    """The classical policy ``name`` of :data:`baselines.families.CLASSICAL`."""
-    if name not in CLASSICAL:
-        raise ValueError(
-            f"policy: unknown classical policy {name!r}; known: {', '.join(CLASSICAL)}"
-        )
+    """The classical policy ``name`` (any name of :mod:`baselines.registry`)."""
+    description = policy_entry(name).description
     return PolicySpec(
         name,
         "classical",
         CLASSICAL_ENV_ID,
         lambda family, level, config: classical_policy(name, family, level, CLASSICAL_ENV_ID),
-        description=CLASSICAL_DESCRIPTIONS.get(name, ""),
+        description=description,
     )
 
 
@@ -237,13 +233,10 @@ def resolve_policy(spec: str | PolicySpec, trust: bool = False) -> PolicySpec:
         return spec
     if not isinstance(spec, str) or not spec:
         raise ValueError(f"policy: expected a classical name or an agent path, got {spec!r}")
-    if spec in CLASSICAL:
+    if spec in POLICIES:
         return classical_spec(spec)
     if not Path(spec).exists():
-        raise ValueError(
-            f"policy: {spec!r} is neither a classical policy ({', '.join(CLASSICAL)}) nor an "
-            "existing agent directory"
-        )
+        raise ValueError(f"policy: {unknown_policy_reason(spec)}, nor an existing agent directory")
     return agent_spec(spec, trust=trust)
 
 

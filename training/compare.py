@@ -40,8 +40,9 @@ from baselines.evaluation import (
     evaluate,
     yaw_offset_options,
 )
-from baselines.policies import POLICY_NAMES, make_policy
+from baselines.policies import make_policy
 from baselines.policy import Policy
+from baselines.registry import policy_entry, policy_names
 from cmg_gym.config import SlewConfig
 from cmg_gym.io import write_text
 from training.agents import (
@@ -226,7 +227,7 @@ def compare(
     agents: list[str] | None = None,
     progress: bool = True,
     figures_dir: str | os.PathLike[str] | None = None,
-    classical: tuple[str, ...] = POLICY_NAMES,
+    classical: tuple[str, ...] | None = None,
     command: str | None = None,
     trust: bool = False,
     allow_env_mismatch: bool = False,
@@ -235,11 +236,16 @@ def compare(
 
     ``agents``: agent or run directories (default: :func:`shipped_agents`); ``trust``
     admits SB3's own files for them, ``allow_env_mismatch`` agents trained with other
-    :data:`OBSERVED_KWARGS` (see the module docstring). Figures go to ``figures_dir``
+    :data:`OBSERVED_KWARGS` (see the module docstring). ``classical``: names of
+    :mod:`baselines.registry` (default: its ``compare`` line-up, every classical policy
+    but ``gsr_tuned``, which outside a task family is ``gsr``). Figures go to ``figures_dir``
     (default ``out``); the report links them by relative path. Returns the table rows,
     the sweep, the env differences of the agents, the report path and the table as text.
     """
     start = time.monotonic()
+    classical = policy_names("compare") if classical is None else tuple(classical)
+    for name in classical:
+        policy_entry(name)  # an unknown name is refused before any work, as everywhere
     out_dir = Path(out)
     fig_dir = Path(figures_dir) if figures_dir is not None else out_dir
     out_dir.mkdir(parents=True, exist_ok=True)
