@@ -140,9 +140,9 @@ def test_an_agent_trained_over_task_features_acts_in_each_levels_env(tmp_path):
 def test_bad_family_or_policy_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match=r"family: unknown \['nope'\]; known: model_uncertainty"):
         benchmark(["nope"], agents=False, out=None, progress=False)
-    with pytest.raises(ValueError, match="neither a classical policy .* nor an existing agent"):
+    with pytest.raises(ValueError, match="not a classical policy .*, nor an existing agent"):
         benchmark(TWO, ["gsr_typo"], agents=False, out=None, progress=False)
-    with pytest.raises(ValueError, match="unknown classical policy 'x'"):
+    with pytest.raises(ValueError, match="'x' is not a classical policy"):
         benchmark(TWO, classical=("x",), agents=False, out=None, progress=False)
     with pytest.raises(ValueError, match="episodes: must be an integer >= 1"):
         benchmark(TWO, agents=False, episodes=0, out=None, progress=False)

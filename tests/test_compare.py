@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from stable_baselines3 import PPO
 
-from baselines.policies import POLICY_NAMES
+from baselines.registry import policy_names
 from training.agent_format import model_exporter
 from training.agents import EnvMismatchWarning
 from training.compare import SCENARIOS, compare
@@ -32,7 +32,7 @@ def test_compare_writes_every_row_and_figure(tmp_path):
     result = compare(out=out, episodes=2, agents=[str(agent)], progress=False, command="test")
     text = (out / "REPORT.md").read_text()
     rows = result["rows"]
-    names = [*POLICY_NAMES, "untrained"]
+    names = [*policy_names("compare"), "untrained"]
     assert {(r["policy"], r["scenario"]) for r in rows} == {
         (n, s) for n in names for s in SCENARIOS
     }

@@ -222,7 +222,7 @@ def test_cli_yaw_offset_sweep(tmp_path) -> None:
 def test_cli_errors_name_what_is_accepted(capsys) -> None:
     assert main(["evaluate", "--policy", "no/such/agent.zip", "--no-progress"]) == 2
     err = capsys.readouterr().err
-    assert "pinv, sr, gsr, gradient, sda, reference, reference_no_null" in err
+    assert "pinv, sr, gsr, gradient, sda, gsr_tuned, pinv_fdi" in err
     assert "no/such/agent.zip" in err
     assert main(["evaluate", "--policy", "pinv", "--env-kwarg", "dtt=1", "--no-progress"]) == 2
     assert "unknown key 'dtt'" in capsys.readouterr().err
