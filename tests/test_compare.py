@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from stable_baselines3 import PPO
 
-from baselines.registry import policy_names
+from baselines.registry import POLICIES, policy_names
 from training.agent_format import model_exporter
 from training.agents import EnvMismatchWarning
 from training.compare import SCENARIOS, compare
@@ -37,6 +37,8 @@ def test_compare_writes_every_row_and_figure(tmp_path):
         (n, s) for n in names for s in SCENARIOS
     }
     assert rows[0]["policy"] == "reference"
+    for name in policy_names("compare"):  # each described as the registry describes it
+        assert f"`{name}`, {POLICIES[name].description}" in text
     for r in rows:
         assert r["episodes"] == (1 if r["scenario"] == "paper" else 2)
         assert 0.0 <= r["success_rate"] <= 1.0

@@ -135,6 +135,9 @@ def test_an_unknown_name_is_refused_with_the_same_reason(tmp_path, capsys) -> No
     assert not out.exists()  # refused before any work
     assert main(["evaluate", "--policy", "gsr_typo", "--no-progress"]) == 2
     assert f"policy: {reason}, and no policy loader accepted it" in capsys.readouterr().err
+    assert main(["compare", "--policy", "gsr_typo", "--out", str(out), "--no-progress"]) == 2
+    assert f"policy: {reason}" in capsys.readouterr().err
+    assert not out.exists()
 
 
 def test_a_registered_entry_runs_by_name_everywhere(monkeypatch) -> None:

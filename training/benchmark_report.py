@@ -400,6 +400,9 @@ def protocol_text(report: dict[str, Any]) -> list[str]:
         "over episodes; gimbal drift, `|wrap(sigma_end - sigma_0)|` (2-norm over the four "
         "gimbals, deg), median; effort, `sum |sigma_dot|^2 dt` of the applied rates "
         "(rad^2/s), mean; and the wall time. A method that raises on a level scores 0% there.",
+        "- **One cell**: a classical policy on one level, as run here: `cmg-gym evaluate "
+        "--policy NAME --family F --level I` (I the level's index, 0 the nominal one; the "
+        "names of `baselines.registry`, `gsr_tuned` with that level's gains).",
         "- **Command**: a trained agent in the safe format (an agent directory with "
         "`agent.json`, e.g. from `cmg-gym train`): `cmg-gym benchmark --policy PATH` (it acts "
         "in the env id and env kwargs it records, the family's kwargs on top and without the "

@@ -167,6 +167,14 @@ def register_compare(subparsers: Any) -> None:
         help="agent or run directory to include (default: training/pretrained/*)",
     )
     p.add_argument(
+        "--policy",
+        action="append",
+        default=None,
+        metavar="NAME",
+        help="a classical policy to add to the default ones (repeatable; any name "
+        "cmg-gym evaluate --policy takes, e.g. gsr_tuned, here with the paper's gains)",
+    )
+    p.add_argument(
         "--trust",
         action="store_true",
         help="also load SB3 zips and pickles for --agent (they can run code: your own only)",
@@ -194,7 +202,12 @@ def _run_compare(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise ValueError(f"--episodes: must be >= 1, got {args.episodes}")
+    from baselines.registry import policy_names
+
+    classical = policy_names("compare")
+    classical += tuple(n for n in dict.fromkeys(args.policy or ()) if n not in classical)
     result = compare(
+        classical=classical,
         out=args.out,
         episodes=args.episodes,
         seed=args.seed,

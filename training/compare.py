@@ -42,7 +42,7 @@ from baselines.evaluation import (
 )
 from baselines.policies import make_policy
 from baselines.policy import Policy
-from baselines.registry import policy_entry, policy_names
+from baselines.registry import POLICIES, policy_entry, policy_names
 from cmg_gym.config import SlewConfig
 from cmg_gym.io import write_text
 from training.agents import (
@@ -452,10 +452,13 @@ def _report_text(
         f"{cfg.success_attitude_deg:g} deg and |omega| <= {cfg.success_rate:g} rad/s at the "
         "horizon. `min m` is the smallest singularity measure over all episodes; gimbal drift "
         "is |wrap(sigma_end - sigma_0)|; effort is sum |sigma_dot|^2 dt; return is the env's "
-        "default reward. Classical policies: `reference` and `reference_no_null` are the "
-        "paper's controller (open-loop reference tracked by Eq. 18, with or without the Eq. 19 "
-        "null motion); `pinv`, `sr`, `gsr`, `gradient`, `sda` are the Eq. 18 regulator "
-        "(saturated body rate) with that steering law.",
+        "default reward. Classical policies (`baselines.registry`): "
+        + "; ".join(
+            f"`{r['policy']}`, {POLICIES[r['policy']].description}"
+            for r in rows
+            if r["kind"] == "classical" and r["scenario"] == "paper"
+        )
+        + ".",
         "",
         table,
         "",
