@@ -41,7 +41,7 @@ CONFIG = SlewConfig()
     [
         ("gsr_tuned", "disturbance", 3, None),  # the cell: 3 N m, the tuned gains
         ("gsr", "yaw_offset", 3, 1),  # reset options (+-90 deg), one episode per chunk
-        ("gsr_tuned", "agile", 1, None),  # a 100 s slew: horizon and momentum budget
+        ("gsr_tuned", "agile", 1, 1),  # a 100 s slew: horizon and momentum budget, chunked
     ],
 )
 def test_evaluate_reproduces_a_benchmark_cell(tmp_path, name, family, index, chunk) -> None:
