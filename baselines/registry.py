@@ -24,6 +24,7 @@ entry says otherwise.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -256,7 +257,7 @@ def family_level(
             f"level: family {family.name} needs a level ({family.parameter}: "
             f"{', '.join(f'{v:g}' for v in family.levels)})"
         )
-    if isinstance(level, bool) or not isinstance(level, (int, float)) or not math.isfinite(level):
+    if isinstance(level, bool) or not isinstance(level, numbers.Real) or not math.isfinite(level):
         raise ValueError(f"level: expected a finite number, got {level!r}")
     return family, float(level)
 

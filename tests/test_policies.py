@@ -211,7 +211,7 @@ def test_constant_torque_through_the_kernel_reproduces_the_trap() -> None:
 
 
 def test_bad_names_and_inputs() -> None:
-    with pytest.raises(ValueError, match="unknown name 'lqr'; known: pinv, sr, gsr"):
+    with pytest.raises(ValueError, match="'lqr' is not a classical policy .known: reference, "):
         make_policy("lqr", CONFIG)
     with pytest.raises(ValueError, match="config"):
         make_policy("pinv", {"scenario": "paper"})
