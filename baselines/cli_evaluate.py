@@ -37,6 +37,7 @@ import ast
 import functools
 import inspect
 import math
+import textwrap
 from importlib.metadata import entry_points
 from typing import Any
 
@@ -376,17 +377,32 @@ def _gains(policy: Policy) -> str:
     return f"k {policy.k:g}, k1 {policy.k1:g}, momentum_fraction {policy.momentum_fraction}"
 
 
+def policies_epilog() -> str:
+    """Every registered classical policy with its description and what it needs, for
+    ``--help`` (from :mod:`baselines.registry`, so the list cannot drift)."""
+    lines = ["classical policies (baselines.registry):"]
+    for name, entry in POLICIES.items():
+        text = entry.description + (f"; needs: {entry.needs}" if entry.needs else "")
+        lines += textwrap.wrap(text, 92, initial_indent=f"  {name}: ", subsequent_indent="    ")
+    return "\n".join(lines)
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``evaluate`` to the ``cmg-gym`` command."""
     p = subparsers.add_parser(
         "evaluate",
         help="run one policy on a scenario: per-episode and aggregate numbers",
-        description=(
+        description=textwrap.fill(
             "Evaluate a classical policy or a trained agent on CMGSlew-v0 episodes seeded "
             "seed, seed+1, ...; prints per-episode and aggregate numbers. A trained agent "
             "is evaluated in the env id and env kwargs it was trained with (its scenario "
-            "included) unless --env-id, --scenario or --env-kwarg say otherwise."
+            "included) unless --env-id, --scenario or --env-kwarg say otherwise. "
+            "--family F --level I runs a classical policy as cmg-gym benchmark runs that cell.",
+            92,
         ),
+        epilog=policies_epilog(),
+        # the epilog is one entry per policy: keep its lines (both texts come wrapped)
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(
         "--policy",

@@ -75,7 +75,9 @@ class PolicyEntry:
 
 
 def _regulator(law: str) -> Builder:
-    def build(config: SlewConfig, family: Family | None, level: float | None, **kwargs: Any):
+    def build(
+        config: SlewConfig, family: Family | None, level: float | None, **kwargs: Any
+    ) -> Policy:
         """:class:`baselines.policies.RegulatorPolicy` with this steering law."""
         from baselines.policies import RegulatorPolicy
 
@@ -84,7 +86,9 @@ def _regulator(law: str) -> Builder:
     return build
 
 
-def _gsr_tuned(config: SlewConfig, family: Family | None, level: float | None, **kwargs: Any):
+def _gsr_tuned(
+    config: SlewConfig, family: Family | None, level: float | None, **kwargs: Any
+) -> Policy:
     """The GSR regulator with a family level's gains (:func:`baselines.families.tuned_kwargs`),
     the paper's without a family; ``kwargs`` override them."""
     from baselines.families import tuned_kwargs
@@ -94,7 +98,9 @@ def _gsr_tuned(config: SlewConfig, family: Family | None, level: float | None, *
     return RegulatorPolicy(config, "gsr", **{**tuned, **kwargs})
 
 
-def _pinv_fdi(config: SlewConfig, family: Family | None, level: float | None, **kwargs: Any):
+def _pinv_fdi(
+    config: SlewConfig, family: Family | None, level: float | None, **kwargs: Any
+) -> Policy:
     """:class:`baselines.policies.FaultTolerantRegulator`."""
     from baselines.policies import FaultTolerantRegulator
 
@@ -111,7 +117,9 @@ def _agile_plan(family: Family | None, level: float | None) -> dict[str, Any]:
 
 
 def _reference(null_motion: bool) -> Builder:
-    def build(config: SlewConfig, family: Family | None, level: float | None, **kwargs: Any):
+    def build(
+        config: SlewConfig, family: Family | None, level: float | None, **kwargs: Any
+    ) -> Policy:
         """``baselines.reference.ReferencePolicy.for_config``."""
         from baselines.reference import ReferencePolicy
 
@@ -123,21 +131,22 @@ def _reference(null_motion: bool) -> Builder:
 
 def _reference_replan(
     config: SlewConfig, family: Family | None, level: float | None, **kwargs: Any
-):
+) -> Policy:
     """``baselines.reference.ReplanningReferencePolicy.for_config`` with null motion."""
     from baselines.reference import ReplanningReferencePolicy
 
-    plan = _agile_plan(family, level)
-    if plan:
-        plan["maneuver_time"] = level
+    on_level = _agile_plan(family, level)
+    if on_level:
+        on_level["maneuver_time"] = level
     if family is not None and family.name == "sensing":
         # re-plan on tracking errors above what the attitude bias alone explains
         bias = config.sensing.attitude_bias_deg if config.sensing is not None else 0.0
-        plan["error_threshold_deg"] = max(0.5, 2.0 * bias)
-    return ReplanningReferencePolicy.for_config(config, null_motion=True, **{**plan, **kwargs})
+        on_level["error_threshold_deg"] = max(0.5, 2.0 * bias)
+    kwargs = {**on_level, **kwargs}
+    return ReplanningReferencePolicy.for_config(config, null_motion=True, **kwargs)
 
 
-_AGILE_PLAN = "on the agile family, a plan (Eq. 8) for that level's maneuver time"
+_AGILE_PLAN = "on an agile level, a plan (Eq. 8) for its maneuver time, made for the level"
 
 _BUILTIN = (
     # The benchmark's order: the paper's controller, the regulator with each law, then the
@@ -154,7 +163,7 @@ _BUILTIN = (
         "the same, re-planning from the measured state when the tracking error or m "
         "crosses a threshold",
         _reference_replan,
-        needs=_AGILE_PLAN + "; on the sensing family, an error threshold above the bias",
+        needs=_AGILE_PLAN + "; on a sensing level, a re-plan threshold above its attitude bias",
     ),
     PolicyEntry(
         "reference_no_null",
@@ -180,7 +189,7 @@ _BUILTIN = (
         "Eq. (18) regulator with GSR and the gains tuned per family "
         "(`baselines.families.TUNED_GAINS`); without a family level, the paper's gains",
         _gsr_tuned,
-        needs="a family level for its tuned gains (without one it is `gsr`, the paper's gains)",
+        needs="a family level for its tuned gains (without one: the paper's gains, as `gsr`)",
         # Outside a family it is gsr: compare (one default env) would show gsr twice.
         compare=False,
     ),

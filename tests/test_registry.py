@@ -151,6 +151,7 @@ def test_a_registered_entry_runs_by_name_everywhere(monkeypatch) -> None:
     assert classical_spec("toy_regulator").description == "a test entry"
     policy, label = cli_evaluate.load_policy("toy_regulator", CONFIG)
     assert label == "toy_regulator" and policy.k == 0.03
+    assert "\n  toy_regulator: a test entry" in cli_evaluate.policies_epilog()  # --help
     assert "toy_regulator" in policy_names("compare")
     assert "toy_regulator" not in policy_names("benchmark")
     with pytest.raises(ValueError, match="policy 'toy_regulator' is already registered"):
