@@ -264,6 +264,32 @@ def _load_for_chunk(
     return load_policy(spec, config, family=family, level=level, **options)[0]
 
 
+def _cell_settings(
+    args: argparse.Namespace, cell: tuple[Family, float], overrides: dict[str, Any]
+) -> tuple[str, str, dict[str, Any], int, int]:
+    """``(env_id, scenario, env_kwargs, seed, episodes)`` of a benchmark cell as
+    ``training.benchmark.run_chunk`` runs it: the level's env and scenario, the benchmark's
+    env id, seeds and episodes unless the flags say otherwise; the flags that cannot go
+    with a family are refused."""
+    family, value = cell
+    if args.policy not in POLICIES:
+        raise ValueError(_family_needs_classical(args.policy))
+    if args.yaw_offsets_deg is not None:
+        raise ValueError("--yaw-offsets-deg: not with --family (the family sets the start)")
+    if args.scenario is not None and args.scenario != family.scenario:
+        raise ValueError(
+            f"--scenario: --family {family.name} runs scenario {family.scenario!r}, got "
+            f"{args.scenario!r}"
+        )
+    return (
+        args.env_id or BENCHMARK_ENV_ID,
+        family.scenario,
+        {**family.kwargs(value), **overrides},
+        BENCHMARK_SEED if args.seed is None else args.seed,
+        BENCHMARK_EPISODES if args.episodes is None else args.episodes,
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     """The ``evaluate`` subcommand."""
     from cmg_gym.io import write_json
@@ -274,23 +300,7 @@ def run(args: argparse.Namespace) -> int:
     trained = None if cell is not None else agent_env(args.policy)
     seed, episodes = args.seed, args.episodes
     if cell is not None:
-        # The benchmark's cell (training.benchmark.run_chunk): the level's env and scenario,
-        # its env id, seeds and episodes unless told otherwise.
-        family, value = cell
-        if args.policy not in POLICIES:
-            raise ValueError(_family_needs_classical(args.policy))
-        if args.yaw_offsets_deg is not None:
-            raise ValueError("--yaw-offsets-deg: not with --family (the family sets the start)")
-        if scenario is not None and scenario != family.scenario:
-            raise ValueError(
-                f"--scenario: --family {family.name} runs scenario {family.scenario!r}, got "
-                f"{scenario!r}"
-            )
-        env_id = env_id or BENCHMARK_ENV_ID
-        scenario = family.scenario
-        env_kwargs = {**family.kwargs(value), **overrides}
-        seed = BENCHMARK_SEED if seed is None else seed
-        episodes = BENCHMARK_EPISODES if episodes is None else episodes
+        env_id, scenario, env_kwargs, seed, episodes = _cell_settings(args, cell, overrides)
     seed = 0 if seed is None else seed
     if trained is not None:
         trained_kwargs = dict(trained[1])
