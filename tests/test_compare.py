@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from stable_baselines3 import PPO
 
-from baselines.policies import POLICY_NAMES
+from baselines.registry import POLICIES, policy_names
 from training.agents.format import model_exporter
 from training.agents.loading import EnvMismatchWarning
 from training.evaluation.compare import SCENARIOS, compare
@@ -32,11 +32,13 @@ def test_compare_writes_every_row_and_figure(tmp_path):
     result = compare(out=out, episodes=2, agents=[str(agent)], progress=False, command="test")
     text = (out / "REPORT.md").read_text()
     rows = result["rows"]
-    names = [*POLICY_NAMES, "untrained"]
+    names = [*policy_names("compare"), "untrained"]
     assert {(r["policy"], r["scenario"]) for r in rows} == {
         (n, s) for n in names for s in SCENARIOS
     }
     assert rows[0]["policy"] == "reference"
+    for name in policy_names("compare"):  # each described as the registry describes it
+        assert f"`{name}`, {POLICIES[name].description}" in text
     for r in rows:
         assert r["episodes"] == (1 if r["scenario"] == "paper" else 2)
         assert 0.0 <= r["success_rate"] <= 1.0

@@ -41,8 +41,9 @@ from baselines.evaluation import (
     evaluate,
     yaw_offset_options,
 )
-from baselines.policies import POLICY_NAMES, make_policy
+from baselines.policies import make_policy
 from baselines.policy import Policy
+from baselines.registry import POLICIES, policy_entry, policy_names
 from cmg_gym.config import SlewConfig
 from cmg_gym.io import write_text
 from training.agents.loading import (
@@ -227,7 +228,7 @@ def compare(
     agents: list[str] | None = None,
     progress: bool = True,
     figures_dir: str | os.PathLike[str] | None = None,
-    classical: tuple[str, ...] = POLICY_NAMES,
+    classical: tuple[str, ...] | None = None,
     command: str | None = None,
     trust: bool = False,
     allow_env_mismatch: bool = False,
@@ -236,11 +237,16 @@ def compare(
 
     ``agents``: agent or run directories (default: :func:`shipped_agents`); ``trust``
     admits SB3's own files for them, ``allow_env_mismatch`` agents trained with other
-    :data:`OBSERVED_KWARGS` (see the module docstring). Figures go to ``figures_dir``
+    :data:`OBSERVED_KWARGS` (see the module docstring). ``classical``: names of
+    :mod:`baselines.registry` (default: its ``compare`` line-up, every classical policy
+    but ``gsr_tuned``, which outside a task family is ``gsr``). Figures go to ``figures_dir``
     (default ``out``); the report links them by relative path. Returns the table rows,
     the sweep, the env differences of the agents, the report path and the table as text.
     """
     start = time.monotonic()
+    classical = policy_names("compare") if classical is None else tuple(classical)
+    for name in classical:
+        policy_entry(name)  # an unknown name is refused before any work, as everywhere
     out_dir = Path(out)
     fig_dir = Path(figures_dir) if figures_dir is not None else out_dir
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -249,7 +255,12 @@ def compare(
     names = {p: p.name if p.name not in ("best", "run") else p.parent.name for p in agent_paths}
     config = SlewConfig()
     # The paper's controller first: it is the yardstick of every other row.
-    ordered = sorted(classical, key=lambda n: (not n.startswith("reference"), n != "reference"))
+    # REPORT.md's row order since 0.1.0: the paper's controller and its variants first
+    # (reference, reference_no_null, reference_replan), then the laws in registry order.
+    ordered = sorted(
+        classical,
+        key=lambda n: (not n.startswith("reference"), n != "reference", n == "reference_replan"),
+    )
     policies: list[tuple[str, str, Any]] = [(n, "classical", n) for n in ordered]
     policies += [(names[p], "agent", p) for p in agent_paths]
     if "reference" not in classical:
@@ -450,10 +461,13 @@ def _report_text(
         f"{cfg.success_attitude_deg:g} deg and |omega| <= {cfg.success_rate:g} rad/s at the "
         "horizon. `min m` is the smallest singularity measure over all episodes; gimbal drift "
         "is |wrap(sigma_end - sigma_0)|; effort is sum |sigma_dot|^2 dt; return is the env's "
-        "default reward. Classical policies: `reference` and `reference_no_null` are the "
-        "paper's controller (open-loop reference tracked by Eq. 18, with or without the Eq. 19 "
-        "null motion); `pinv`, `sr`, `gsr`, `gradient`, `sda` are the Eq. 18 regulator "
-        "(saturated body rate) with that steering law.",
+        "default reward. Classical policies (`baselines.registry`): "
+        + "; ".join(
+            f"`{r['policy']}`, {POLICIES[r['policy']].description}"
+            for r in rows
+            if r["kind"] == "classical" and r["scenario"] == "paper"
+        )
+        + ".",
         "",
         table,
         "",

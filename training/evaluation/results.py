@@ -10,10 +10,12 @@ from __future__ import annotations
 
 from typing import Any
 
-DEFAULT_SEED = 2_000_000
+from baselines.families import BENCHMARK_ENV_ID, BENCHMARK_EPISODES, BENCHMARK_SEED
+
+DEFAULT_SEED = BENCHMARK_SEED
 """First held-out seed: episode ``i`` of every level uses ``DEFAULT_SEED + i``."""
-DEFAULT_EPISODES = 20
-CLASSICAL_ENV_ID = "CMGSlew-v1"
+DEFAULT_EPISODES = BENCHMARK_EPISODES
+CLASSICAL_ENV_ID = BENCHMARK_ENV_ID
 """The env every classical policy acts in."""
 
 
