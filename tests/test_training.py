@@ -165,7 +165,14 @@ def test_off_policy_runs_produce_loadable_models(tmp_path, algo):
     action, _ = policy.predict(np.zeros((3, 18), dtype=np.float32))
     assert action.shape == (3, 4) and np.all(np.abs(action) <= 1)
     ckpt = latest_checkpoint(out)
-    assert ckpt is not None and (out / "checkpoints").glob("model_replay_buffer_*")
+    assert ckpt is not None
+    # The newest checkpoint's replay buffer (only that one is kept), holding every
+    # transition of the run: what --resume goes on from.
+    steps = ckpt[0]
+    buffers = [p.name for p in (out / "checkpoints").glob("model_replay_buffer_*")]
+    assert buffers == [f"model_replay_buffer_{steps}_steps.pkl"]
+    rb = load_from_pkl(str(out / "checkpoints" / buffers[0]))
+    assert steps == 1000 and rb.pos * rb.n_envs == steps and not rb.full
 
 
 def test_loaded_policy_applies_saved_normalization(ppo_run):
