@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.linalg import null_space
 
 from baselines.null_motion import decompose, open_loop_null_motion
 from baselines.open_loop import paper_solution
@@ -21,10 +22,24 @@ def random_case() -> tuple[np.ndarray, np.ndarray]:
     return physics.cmg_jacobian(sigma, CL), rates
 
 
+def _projections(c: np.ndarray, rates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Without :func:`decompose`: the rates' orthogonal projections on the row space of
+    ``C`` (numpy's pinv) and on its null space (scipy's ``null_space``, one column each)."""
+    row = np.einsum("...ij,...jk,...k->...i", np.linalg.pinv(c), c, rates)
+    basis = np.array([null_space(m) for m in c.reshape(-1, 3, 4)]).reshape(rates.shape)
+    return row, basis * np.sum(basis * rates, axis=-1, keepdims=True)
+
+
 def test_parts_reconstruct_the_rates(random_case: tuple[np.ndarray, np.ndarray]) -> None:
+    """The parts are the rates' projections on the row space and on the null space of C,
+    computed independently: the null part in the null space, the pseudoinverse part
+    orthogonal to it, and the two together the rates."""
     c, rates = random_case
     nm = decompose(c, rates)
-    np.testing.assert_allclose(nm.pseudoinverse_rates + nm.null_rates, rates, atol=1e-14)
+    row, null = _projections(c, rates)
+    np.testing.assert_allclose(row + null, rates, atol=1e-14)
+    np.testing.assert_allclose(nm.pseudoinverse_rates, row, atol=1e-12)
+    np.testing.assert_allclose(nm.null_rates, null, atol=1e-12)
     np.testing.assert_allclose(
         nm.unit_null_vector * nm.amount[..., None], nm.null_rates, atol=1e-12
     )
@@ -77,9 +92,12 @@ def test_open_loop_null_motion_reconstructs_the_plan() -> None:
     sol = paper_solution()
     t = np.linspace(0.0, sol.final_time, 301)
     nm = open_loop_null_motion(sol, t)
-    np.testing.assert_allclose(
-        nm.pseudoinverse_rates + nm.null_rates, sol.gimbal_rates(t), atol=1e-15
-    )
+    # the plan's rates split at the plan's own gimbal angles, independently
+    c = physics.cmg_jacobian(sol.gimbal_angles(t), sol.problem.cluster)
+    row, null = _projections(c, sol.gimbal_rates(t))
+    np.testing.assert_allclose(row + null, sol.gimbal_rates(t), atol=1e-14)
+    np.testing.assert_allclose(nm.pseudoinverse_rates, row, atol=1e-12)
+    np.testing.assert_allclose(nm.null_rates, null, atol=1e-12)
     # n_hat is continuous along a nonsingular plan, so a(t) is too
     assert np.max(np.abs(np.diff(nm.amount))) < 0.05 * np.max(np.abs(nm.amount))
     assert np.all(np.sum(nm.unit_null_vector[1:] * nm.unit_null_vector[:-1], -1) > 0.99)
