@@ -28,6 +28,7 @@ from baselines.open_loop import (
     refine_candidate,
 )
 from cmg_gym import physics
+from cmg_gym.cli import main
 from cmg_gym.params import Maneuver
 
 
@@ -209,10 +210,27 @@ def test_corrupted_file_is_rejected_naming_the_problem(tmp_path: Path) -> None:
         OpenLoopSolution.load(bad)
 
 
-def test_shipped_file_is_regenerable_by_its_recorded_settings() -> None:
-    d = paper_solution().diagnostics
+def test_shipped_file_is_regenerable_by_its_recorded_settings(tmp_path: Path) -> None:
+    """The command its docstring names (``cmg-gym optimize --maneuver paper --save``, about
+    4 s on one core) records the file's problem and optimizer settings and plans the file's
+    maneuver again: every gimbal angle to 1e-6 rad, not bit for bit (SLSQP's path follows
+    the last bits of the arithmetic; measured 6e-9 rad)."""
+    shipped = paper_solution()
+    d = shipped.diagnostics
     assert d["starts"] == 32 and d["seed"] == 0 and d["success"]
     assert d["starts_at_best"] >= 2
+    path = tmp_path / "paper_solution.json"
+    assert main(["optimize", "--maneuver", "paper", "--save", str(path)]) == 0
+    sol = OpenLoopSolution.load(path)
+    assert sol.problem.to_dict() == shipped.problem.to_dict()
+    settings = ("method", "objective", "starts", "seed", "scale", "coarse_steps", "best_tolerance")
+    assert {k: sol.diagnostics[k] for k in settings} == {k: d[k] for k in settings}
+    assert sol.final_time == shipped.final_time
+    t = np.linspace(0.0, shipped.final_time, 1501)
+    np.testing.assert_allclose(sol.gimbal_angles(t), shipped.gimbal_angles(t), rtol=0, atol=1e-6)
+    assert sol.min_singularity_measure() == pytest.approx(
+        shipped.min_singularity_measure(), abs=1e-9
+    )
 
 
 @pytest.mark.parametrize(
