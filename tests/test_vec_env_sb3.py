@@ -93,12 +93,16 @@ def test_reset_options_and_attrs():
         venv.set_attr("dt", 1.0)
 
 
-def test_sb3_ppo_learns_on_it_with_wrappers():
+def test_sb3_ppo_trains_on_it_through_vec_monitor_and_vec_normalize():
+    """A smoke test: SB3's PPO loop runs on it behind both wrappers (learning is not
+    checked: 256 steps teach nothing measurable)."""
     venv = VecNormalize(VecMonitor(SB3VecEnv(4, **SHORT)))
     model = PPO("MlpPolicy", venv, n_steps=32, batch_size=64, n_epochs=1, seed=0, device="cpu")
     model.learn(256)
     assert model.num_timesteps == 256
     assert len(model.ep_info_buffer) >= 4  # VecMonitor saw episodes end
+    # VecNormalize saw the first observations and those of every step (4 envs x 64 steps)
+    assert venv.obs_rms.count == pytest.approx(4 * (1 + 64), abs=1e-3)
 
 
 class _ConstantRates(BatchedPolicy):
