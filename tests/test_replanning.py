@@ -131,15 +131,22 @@ def test_scheduled_replans_mid_maneuver_keep_tracking() -> None:
 
 def test_batched_envs_replan_independently() -> None:
     """Two envs in one batch (one re-plans at t = 0, one never) act as each alone."""
-    both = _run(ReplanningReferencePolicy.for_config(NOMINAL), [0.0, 60.0])
+    policy = ReplanningReferencePolicy.for_config(NOMINAL)
+    both = _run(policy, [0.0, 60.0])
+    assert policy.events == [(1, 0.0, "error", True)]
     for i, yaw in enumerate([0.0, 60.0]):
-        alone = _run(ReplanningReferencePolicy.for_config(NOMINAL), [yaw])
+        alone_policy = ReplanningReferencePolicy.for_config(NOMINAL)
+        alone = _run(alone_policy, [yaw])
+        assert alone_policy.events == ([(0, 0.0, "error", True)] if i else [])
         np.testing.assert_allclose(
             both.trajectories[i]["gimbal_rates"],
             alone.trajectories[0]["gimbal_rates"],
             rtol=0,
             atol=1e-12,
         )
+    # and took effect: the 60 deg env does not command what the plain reference does
+    plain = _run(ReferencePolicy.for_config(NOMINAL), [60.0]).trajectories[0]["gimbal_rates"]
+    assert np.max(np.abs(both.trajectories[1]["gimbal_rates"] - plain)) > 0.1
 
 
 def test_bad_arguments_raise() -> None:
