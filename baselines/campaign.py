@@ -12,8 +12,8 @@ episode of a batch independently, but a learned policy's actions depend in their
 bits on how many observations its network sees at once (torch's matrix products pick
 their kernels by batch size), and in a closed loop the last bits can decide an outcome
 (measured: every shipped agent ends the same 8 episodes at other final errors when they
-are batched as 3 + 1 + 4; for ``ppo_v1_s0`` one of 7 paper slews succeeds in one batching
-only, ``tests/test_campaign.py``). So the chunk boundaries depend only on
+are batched as 3 + 1 + 4; for ``ppo_v1_s0`` one of 7 paper slews succeeded in one batching
+only; on other CPUs the two can agree). So the chunk boundaries depend only on
 ``episodes`` and ``chunk_episodes``, never on the number of workers, and a run without
 Ray evaluates the same chunks one after the other: the same ``chunk_episodes`` gives
 the same numbers, bit for bit, with or without a cluster. With ``episodes <=

@@ -1,6 +1,6 @@
 """Campaigns in episode chunks (baselines.campaign), in one process: the chunking,
-what it changes (an agent's last bits) and what not, resuming a benchmark, and the
-commands without Ray installed."""
+what it promises (the same chunks, the same bits, in any order) and what not, resuming a
+benchmark, and the commands without Ray installed."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ import torch
 from threadpoolctl import threadpool_info
 
 from baselines.campaign import chunks, evaluate_campaign
+from baselines.cluster import LocalRunner
 from baselines.evaluation import evaluate, yaw_offset_options
 from baselines.families import FAMILIES
 from baselines.policies import make_policy
@@ -43,11 +44,19 @@ def test_chunks_cover_the_episodes_in_order():
         chunks(8, 0)
 
 
-def _run(make, episodes, chunk, options=None):
+def _run(make, episodes, chunk, options=None, runner=None):
     return evaluate_campaign(
         make, "paper", episodes, 5, chunk_episodes=chunk, env_id="CMGSlew-v1",
-        options=options, policy_name="p",
+        options=options, policy_name="p", runner=runner,
     )  # fmt: skip
+
+
+class _LastFirst(LocalRunner):
+    """This process, the chunks run last first (as a cluster's workers may finish them)."""
+
+    def imap(self, fn, tasks, *, desc="tasks"):
+        for i in reversed(range(len(tasks))):
+            yield i, fn(*tasks[i])
 
 
 def test_one_chunk_is_a_plain_evaluate_and_chunks_are_evaluates_of_their_slices():
@@ -67,10 +76,11 @@ def test_one_chunk_is_a_plain_evaluate_and_chunks_are_evaluates_of_their_slices(
     ]  # fmt: skip
     assert chunked.episodes == [e for p in parts for e in p]
     assert [e["seed"] for e in chunked.episodes] == list(range(5, 12))
-    # A network's actions depend on the batch in their last bits, so the chunk size is
-    # part of what defines an agent's numbers ...
-    # (here even in an outcome: one of these 7 episodes succeeds in one batching only).
-    assert chunked.episodes != plain.episodes
+    # A network's actions can depend on the batch in their last bits (torch picks its
+    # kernels by batch size; whether they do depends on the CPU and BLAS, so it is not
+    # asserted), so the chunk size is part of what defines an agent's numbers: the same
+    # chunks give the same bits, in whatever order they run and finish ...
+    assert _run(agent, 7, 3, options, _LastFirst()).to_dict() == chunked.to_dict()
     # ... while a classical policy acts on each episode alone: any chunking, same bits.
     gsr = functools.partial(make_policy, "gsr", CONFIG)
     assert _run(gsr, 7, 2, options).to_dict() == _run(gsr, 7, 7, options).to_dict()
