@@ -128,7 +128,9 @@ def _batched_options(options: list[dict[str, Any]] | None, n: int) -> dict[str, 
 
 def _yaw_offsets(q0: np.ndarray, q_target: np.ndarray) -> list[float | None]:
     """Initial yaw offset (deg) of episodes that are the paper's slew from a yaw offset."""
-    euler = physics.quaternion_to_euler321(q0)
+    # One episode at a time: numpy's SIMD arctan2 rounds an element by where it falls in
+    # the batch, and a campaign promises the same bits however its episodes are chunked.
+    euler = np.stack([physics.quaternion_to_euler321(q[None, :])[0] for q in q0])
     same_target = physics.attitude_error_angle(q_target, _PAPER.target_attitude) < 1e-9
     same_tilt = np.all(np.abs(euler[:, 1:] - _PAPER_EULER[1:]) < 1e-9, axis=-1)
     yaw = np.degrees(euler[:, 0] - _PAPER_EULER[0])

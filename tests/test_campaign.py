@@ -82,8 +82,12 @@ def test_one_chunk_is_a_plain_evaluate_and_chunks_are_evaluates_of_their_slices(
     # chunks give the same bits, in whatever order they run and finish ...
     assert _run(agent, 7, 3, options, _LastFirst()).to_dict() == chunked.to_dict()
     # ... while a classical policy acts on each episode alone: any chunking, same bits.
+    # (every chunk size: numpy's SIMD arctan2 once gave the reported yaw offsets other
+    # last bits at chunk size 3 than at 7.)
     gsr = functools.partial(make_policy, "gsr", CONFIG)
-    assert _run(gsr, 7, 2, options).to_dict() == _run(gsr, 7, 7, options).to_dict()
+    whole = _run(gsr, 7, 7, options).to_dict()
+    for chunk in range(1, 7):
+        assert _run(gsr, 7, chunk, options).to_dict() == whole, f"chunks of {chunk}"
 
 
 def _gsr(family, level, config):
