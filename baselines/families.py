@@ -7,7 +7,7 @@ options of each difficulty level, on one base scenario. ``cmg-gym benchmark``
 of each family is the nominal task.
 
 The families, and the fair classical opponents built for each
-(:func:`classical_policies`): the paper's reference controller (tracking its
+(:func:`classical_policy`): the paper's reference controller (tracking its
 open-loop plan, Eq. 18 and Eq. 19); the reference re-planning from the measured
 state where the helper exists; the Eq. (18) regulator with each steering law of
 :mod:`baselines.steering`; and ``gsr_tuned``, the GSR-steered regulator with the gains

@@ -270,9 +270,13 @@ class CMGSteeringEnv(gym.Env):
     term ``-singularity_weight * m_s / (m + m_s)`` has ``m_s = 0.5``; ``effort_weight``
     is 0.1. ``info["reward_terms"]`` holds every term.
 
-    ## Starting State, Episode End
+    ## Starting State
 
-    As ``CMGSlew-v1``; default scenario ``"random"``; success by v1's rule.
+    As ``CMGSlew-v1``; default scenario ``"random"``.
+
+    ## Episode End
+
+    As ``CMGSlew-v1``; success by v1's rule.
 
     ## Arguments
 

@@ -121,6 +121,22 @@ class CMGSlewEnv(ConfigProperties, gym.Env):
     At the end, ``info["is_success"]`` is true when the attitude error is at most
     ``success_attitude_deg`` and ``|omega| <= success_rate`` (rad/s).
 
+    ## Info
+
+    After every reset and step, ``info`` holds the truth (also where the observation
+    is measured with noise): ``time``, ``quaternion``, ``omega``, ``gimbal_angles``,
+    ``gimbal_rates``, ``cmg_momentum``, ``total_momentum_inertial``,
+    ``singularity_measure``, ``attitude_error_deg`` and ``reward_terms``; at the end
+    ``is_success``; with a task feature on, ``task`` (what was drawn for the
+    episode). The batched env returns the same keys as arrays with a leading env
+    axis (``is_success`` with its mask ``_is_success``).
+
+    ## Rendering
+
+    ``render_mode="rgb_array"`` gives an ``(H, W, 3)`` uint8 frame: the body axes
+    against the target axes, the four gimbal dials and the singularity measure over
+    time. ``"human"`` shows the same frame in a window when a display exists.
+
     ## Arguments
 
     | Keyword | Type | Default | Meaning |
@@ -146,8 +162,13 @@ class CMGSlewEnv(ConfigProperties, gym.Env):
     | ``success_rate`` | float | 1e-3 | success tolerance on the final ``abs(omega)`` (rad/s) |
     | ``omega_bound`` | float | 1.0 | observation bound on each body-rate component (rad/s) |
     | ``render_mode`` | str or None | None | ``"rgb_array"`` or ``"human"`` |
+    | ``model_uncertainty``, ``sensing``, ``disturbance``, ``actuator``, ``fault`` | dict or None | None | task features (:mod:`cmg_gym.tasks`), off by default |
 
-    Invalid values raise ``ValueError`` naming the argument.
+    Bad input is refused before anything changes, with an error naming the argument
+    as written and its bound: invalid values raise ``ValueError``; reset options
+    and seeds are checked in full before the generator is reseeded; a configuration
+    the fixed-step RK4 cannot follow (a gimbal turning more than a full turn per
+    substep, a body rate beyond about 2 rad per substep) is refused.
 
     ## Vectorized environment
 
@@ -324,10 +345,14 @@ class CMGSlewV1Env(CMGSlewEnv):
     the return on time, made arriving cost more than staying away: agents stopped
     9-15 deg short.) With ``terminate_on_singularity`` set, the ``termination`` term is
     ``-singularity_penalty`` on the terminating step and 0 otherwise, as in v0. Each
-    term's weight is a constructor argument; ``docs/training.md`` shows what removing
-    each does to trained agents.
+    term's weight is a constructor argument; the documentation's agents page ("The
+    reward ablation") shows what removing each does to trained agents.
 
-    ## Starting State, Episode End, success
+    ## Starting State
+
+    As v0.
+
+    ## Episode End
 
     As v0 (``info["is_success"]``: final error <= ``success_attitude_deg`` and
     ``abs(omega) <= success_rate``).

@@ -9,7 +9,7 @@ column is numbered in one place only. Slices select several columns, integers on
   scalar first (body relative to inertial), the body rate in body axes (rad/s), the
   gimbal angles (rad).
 * **Kernel output** ``y`` ``(N, 32)``: the new state in columns 0:11, then the
-  derived quantities (:data:`Y`), the applied gimbal rates and the v0 reward terms.
+  derived quantities (:data:`ERR_Q` ...), the applied gimbal rates and the v0 reward terms.
 * **Observation** of CMGSlew-v0 ``(N, 18)`` float32 (:data:`OBS`): see
   :class:`cmg_gym.env.CMGSlewEnv`.
 * **Parameters** ``p`` ``(PARAM_SIZE,)``: what is shared by every env of a batch

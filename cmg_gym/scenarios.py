@@ -309,7 +309,7 @@ BATCH_SAMPLERS: dict[str, BatchSampler] = {
 }
 """Scenario name -> batched sampler: one generator per env in, the packed initial states
 ``(k, 11)`` and target quaternions ``(k, 4)`` out (quaternions not yet renormalized:
-:func:`cmg_gym.config.pack_states` does that)."""
+:func:`cmg_gym.config.normalize_quaternions` does that)."""
 
 
 # -- one env: InitialCondition from a batch of one ---------------------------------------
