@@ -292,7 +292,7 @@ def report_text(
         "# cmg-gym benchmark: where classical steering breaks",
         "",
         f"Produced by `{report['command']}` in {report['wall_time_s']:.0f} s ({when}; 1-min "
-        f"load average {load:.1f} at the start on this 2-core machine)"
+        f"load average {load:.1f} at the start on a 2-core machine)"
         + (f"; every number is in [`{json_link}`]({json_link})." if json_link else "."),
         "",
         f"{len(report['families'])} task families, each varying one difficulty from the "
