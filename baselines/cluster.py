@@ -171,7 +171,7 @@ def ray_runner(
 ) -> Iterator[RayRunner]:
     """A :class:`RayRunner` connected to ``ray`` for the block.
 
-    ``ray=True`` starts a local Ray instance (with all this machine's CPUs) and stops it
+    ``ray=True`` starts a local Ray instance (with all the CPUs of the machine it runs on) and stops it
     at the end; an address connects to that running cluster (``ray start --head`` on its
     head node) and disconnects at the end. When this process is already connected
     (``ray.init`` was called), that connection is used and left open.

@@ -56,7 +56,7 @@ effort term is lighter (the law's own rates are in it). Any of them can be set."
 
 BENCH_ENVS = [BenchEnv("CMGSteering-v0", {"random": 0.5}, {"random": 0.25}, {"random": 20.0})]
 """What ``cmg-gym bench`` measures of this env (entry-point group ``cmg_gym.bench_envs``),
-with the targets of issue 17: single env >= 0.5x Pendulum-v1, N = 1024 >= 0.25x
+with its targets: single env >= 0.5x Pendulum-v1, N = 1024 >= 0.25x
 CartPoleVectorEnv, a reset of 1024 random slews <= 20 ms."""
 
 GRADIENT_BOUND = SK.GRADIENT_BOUND

@@ -58,7 +58,7 @@ ENVS = (
     BenchEnv("CMGSlew-v0", {"paper": 1.5}, {"paper": 0.8}, {"random": 20.0}),
     BenchEnv("CMGSlew-v1", {"random": 1.0}, {"random": 0.5}, {"random": 20.0}),
 )
-"""cmg_gym's own env ids and their targets (issue 17)."""
+"""cmg_gym's own env ids and their throughput targets."""
 
 SINGLE_TARGET = ENVS[0].single_target["paper"]
 BATCHED_TARGET = ENVS[0].batched_target["paper"]
