@@ -139,7 +139,7 @@ def register_reproduce(subparsers: Any) -> None:
     p.add_argument(
         "--docs",
         metavar="DIR",
-        help="also copy the figures REPRODUCTION.md shows to DIR (as paper_<name>.png)",
+        help="also copy the figures docs/paper.md shows to DIR (as paper_<name>.png)",
     )
     p.add_argument(
         "--solve",

@@ -544,7 +544,7 @@ def reproduce(
 
 
 def copy_key_figures(out: str | Path, dest: str | Path) -> list[Path]:
-    """Copy the figures REPRODUCTION.md shows from ``out`` to ``dest`` as ``paper_<name>.png``."""
+    """Copy the figures docs/paper.md shows from ``out`` to ``dest`` as ``paper_<name>.png``."""
     dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
     return [

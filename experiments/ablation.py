@@ -1,4 +1,4 @@
-"""The reward ablation of CMGSlew-v1 (docs/training.md): evaluate the ablation runs and
+"""The reward ablation of CMGSlew-v1 (docs/agents.md): evaluate the ablation runs and
 print their table.
 
 The runs (10M steps each, the learning rate decaying over them, seed 10; the full

@@ -8,7 +8,7 @@ gradient step per env step), the env built as ``cmg-gym train`` builds it. Every
 evaluated on the training's fixed evaluation set (16 episodes from seed 10000, as
 ``summary.json``'s ``final_eval_success_rate``) and on the paper's slew (the agents'
 target: within 1 deg, at rest, ``min m > 0.1``), through the compiled path. Stops when
-both are met (the ``sac``/``sac_s1`` result, docs/training.md) or at ``--max-minutes``.
+both are met (the ``sac``/``sac_s1`` result, docs/agents.md) or at ``--max-minutes``.
 Prints and
 writes (``--json``) each evaluation with the training wall time so far (the evaluations'
 own time excluded) and the steps per second.

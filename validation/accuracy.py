@@ -1,4 +1,4 @@
-"""Print the README's integration-accuracy table: RK4 error of CMGSlew-v0 over 150 s of
+"""Print the integration-accuracy table of docs/validation.md: RK4 error of CMGSlew-v0 over 150 s of
 random gimbal rates, against a 256-substep reference run from the same start.
 
     .venv/bin/python -m validation.accuracy

@@ -2,7 +2,7 @@
 both versions and all task features; every observation must stay finite and inside the
 observation space, every reward and ``info`` array finite.
 
-    .venv/bin/python -m validation.fuzz --env-steps 1000000   # the README's figure
+    .venv/bin/python -m validation.fuzz --env-steps 1000000   # the figure of docs/validation.md
 
 ``tests/test_fuzz.py`` runs it with >= 10^5 env-steps in CI.
 """

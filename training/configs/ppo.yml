@@ -6,7 +6,7 @@
 # action noise gets small (a first run with constant 3e-4, 16 x 256 rollouts and no
 # target_kl peaked at 2.4 M steps, then degraded). gamma 0.999 (horizon ~1000 steps, the
 # episode is 400) makes the end-of-episode hold count: with gamma 0.995 the same settings
-# slew as fast but drift to ~4 deg while holding (ppo_gamma995, retired: docs/training.md).
+# slew as fast but drift to ~4 deg while holding (ppo_gamma995, retired: docs/agents.md).
 CMGSlew-v0:
   n_timesteps: !!float 1e7
   policy: MlpPolicy

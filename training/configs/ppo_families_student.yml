@@ -1,5 +1,5 @@
 # A student of the privileged teacher over the benchmark's task families
-# (training/privileged.py, docs/training.md "Learning from the expert"): the regulator that
+# (training/learning/privileged.py, docs/agents.md "Learning from the expert"): the regulator that
 # knows each episode's truth (the true model, the disturbance torque, the stuck gimbal and
 # when it sticks, the unbiased state) labels every state; the student sees only the
 # observations, with the last 4 of them (memory: history) to infer what it cannot see.
@@ -8,7 +8,7 @@
 # agile family's first level, where the teacher still succeeds); no RL (n_timesteps 0).
 # Disturbances of 1.5 and 2.5 N m beside 1, 2 and 3: without them (11 tasks, 176 episodes
 # per round) a seed succeeded in 88% of episodes at 2 N m, with them 98% (our seeds 7000 + i;
-# docs/training.md); 10 fitting epochs instead of 5 made it worse (82%).
+# docs/agents.md); 10 fitting epochs instead of 5 made it worse (82%).
 #   cmg-gym train --algo ppo --config training/configs/ppo_families_student.yml --seed <S>
 # The imitation and memory keys are cmg-gym's: RL Zoo does not run this file.
 CMGSlew-v1:

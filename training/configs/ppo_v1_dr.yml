@@ -5,7 +5,7 @@
 # third of model uncertainty: inertia +-25%, 0.25 deg bias, 1 N m, 0.5 s lag); on the
 # yaw-offset scenario, the families' base.
 # A first run at the middle levels (inertia +-50%, 3 N m, 1 s lag: where the classical laws
-# start to fail, all at once) never succeeded in 16 M steps (docs/training.md).
+# start to fail, all at once) never succeeded in 16 M steps (docs/agents.md).
 #   cmg-gym train --algo ppo --config training/configs/ppo_v1_dr.yml
 CMGSlew-v1:
   n_timesteps: !!float 2e7

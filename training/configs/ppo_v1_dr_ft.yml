@@ -4,10 +4,10 @@
 # a gimbal servo lag, all drawn per episode at levels where the classical laws still
 # succeed), on the yaw-offset scenario, 8 M steps, the reward of ppo_v1_nr.yml. Trained
 # from scratch under the same randomization, PPO never learned to come to rest (0-6%
-# success in 20 M steps, docs/training.md). Shipped as ppo_v1_dr_s<S>:
+# success in 20 M steps, docs/agents.md). Shipped as ppo_v1_dr_s<S>:
 #   cmg-gym train --algo ppo --config training/configs/ppo_v1_dr_ft.yml \
 #     --init-from <a ppo_v1_nr.yml run of seed S> --seed <S> --max-minutes 28
-# (the ppo_v1_nr_s* and ppo_v1_dr_s* agents are retired: docs/training.md)
+# (the ppo_v1_nr_s* and ppo_v1_dr_s* agents are retired: docs/agents.md)
 CMGSlew-v1:
   n_timesteps: !!float 8e6
   policy: MlpPolicy

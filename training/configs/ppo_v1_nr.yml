@@ -1,5 +1,5 @@
 # PPO on CMGSlew-v1 without the gimbal-return term (gimbal_return_weight = 0), 10 M steps:
-# in the reward ablation (docs/training.md) this was the one change that made the agents
+# in the reward ablation (docs/agents.md) this was the one change that made the agents
 # better on every measure, gimbal return included. The env id and every other reward term
 # and setting are CMGSlew-v1's (the agent records the kwarg). Shipped as ppo_v1_nr_s<S>:
 #   cmg-gym train --algo ppo --config training/configs/ppo_v1_nr.yml --seed <S> --max-minutes 28

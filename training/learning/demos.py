@@ -2,7 +2,7 @@
 
 The same rollouts ``cmg-gym train`` clones from (:func:`training.learning.imitation.rollout`),
 written on their own: ``Demonstrations.load(path)`` reads them back (format in
-docs/training.md, "Learning from the expert"). Episode i is reset with seed ``S + i``,
+docs/agents.md, "Learning from the expert"). Episode i is reset with seed ``S + i``,
 so the same command writes the same file.
 """
 

@@ -10,7 +10,7 @@ SB3 policy:
   learner acts (DAgger's mixture: the expert with probability ``beta``);
   :func:`rollout_tasks` does so over a mixture of envs;
 * :class:`Demonstrations` holds the labelled transitions as plain arrays and reads and
-  writes them as ``.npz`` (:data:`DATASET_FORMAT`, documented in docs/training.md);
+  writes them as ``.npz`` (:data:`DATASET_FORMAT`, documented in docs/agents.md);
 * :func:`behaviour_cloning` fits the deterministic action of an SB3 policy to the
   labels (Huber loss, the observations normalized by :func:`normalization_of`);
 * :func:`dagger` alternates the two: behaviour cloning on expert rollouts, then rounds in

@@ -1,5 +1,5 @@
 # Ablation of the logarithmic half of CMGSlew-v1's attitude term: with attitude_scale_deg
-# = 1e6 the log is linear, so the term is v0's -theta/pi (docs/training.md).
+# = 1e6 the log is linear, so the term is v0's -theta/pi (docs/agents.md).
 CMGSlew-v1:
   n_timesteps: 20000000.0
   policy: MlpPolicy

@@ -1,4 +1,4 @@
-# Ablation of CMGSlew-v1's gimbal_return term: ppo_v1.yml with gimbal_return_weight = 0 (docs/training.md).
+# Ablation of CMGSlew-v1's gimbal_return term: ppo_v1.yml with gimbal_return_weight = 0 (docs/agents.md).
 CMGSlew-v1:
   n_timesteps: 20000000.0
   policy: MlpPolicy
