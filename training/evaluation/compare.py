@@ -474,7 +474,7 @@ def _report_text(
         lines += [
             "",
             "Target: the paper's slew within 1 deg, at rest (|omega| <= 1e-3 rad/s), with min "
-            f"m > {MIN_MEASURE_TARGET:g}. Agent wall times are on this project's 2-core machine "
+            f"m > {MIN_MEASURE_TARGET:g}. Agent wall times are training times on a 2-core x86-64 machine "
             "(one torch thread).",
             "",
         ]
