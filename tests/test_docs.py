@@ -17,7 +17,8 @@ the fence, invisible on the rendered page):
   line, ``cmg-gym`` as ``python -m cmg_gym.cli``, from an empty temporary directory.
 
 The site's links, anchors and cross-references are checked by the strict build
-(``scripts/docs.sh``, run by ``scripts/test.sh`` before the suite).
+(``scripts/docs.sh``, run by ``scripts/test.sh`` before the suite); README.md, which is
+not part of the site, has its relative links checked here.
 """
 
 from __future__ import annotations
@@ -83,6 +84,15 @@ def test_no_api_page_for_a_module_that_is_gone() -> None:
 def test_readme_is_a_front_door() -> None:
     size = len((ROOT / "README.md").read_text(encoding="utf-8"))
     assert size <= README_LIMIT, f"README.md has {size} characters (at most {README_LIMIT})"
+
+
+def test_readme_links_exist() -> None:
+    # README.md is not part of the site, so the strict build does not check its links.
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    targets = re.findall(r"\]\((?!https?://)([^)#\s]+)(?:#[^)]*)?\)", text)
+    assert len(targets) >= 10, targets
+    missing = sorted({t for t in targets if not (ROOT / t).exists()})
+    assert not missing, f"README.md links to files that do not exist: {missing}"
 
 
 def _blocks() -> list[tuple[str, str, str | None, str]]:
