@@ -6,7 +6,6 @@ docs_dir: docs
 strict: true
 exclude_docs: |
   _ext/
-  *.json
 
 validation:
   nav:
