@@ -15,7 +15,7 @@ and the level value when the policy acts on a family level (the benchmark's cell
 ignore them, ``gsr_tuned`` takes that level's gains from them and the reference
 controller its plan on the ``agile`` family.
 
-Adding a policy is one :class:`PolicyEntry` in :data:`_BUILTIN` (or a
+Adding a policy is one :class:`PolicyEntry` in ``_BUILTIN`` (or a
 :func:`register_policy` call from outside this module); it then runs by name
 everywhere, and in the default line-ups of ``compare`` and ``benchmark`` unless its
 entry says otherwise.
