@@ -394,15 +394,42 @@ class SlewConfigV1(SlewConfig):
         return low, high
 
 
+PLAIN_DATA_KWARGS: dict[str, type] = {"cluster": CMGCluster, "spacecraft": Spacecraft}
+"""Env kwargs that are parameter dataclasses, which :func:`make_config` also takes as a
+mapping of their fields (a YAML training config's ``env_kwargs``, a recorded agent's
+JSON): ``cluster={"max_gimbal_rate": 0.05}`` is ``cluster=CMGCluster(max_gimbal_rate=0.05)``."""
+
+
+def _from_mapping(name: str, cls: type, value: dict[str, Any]) -> Any:
+    """``cls(**value)``, its errors naming ``name.field`` (one line)."""
+    known = [f.name for f in fields(cls)]
+    unknown = [k for k in value if k not in known]
+    if unknown:
+        raise ValueError(
+            f"{name}.{unknown[0]}: unknown field of {cls.__name__}; known: {', '.join(known)}"
+        )
+    try:
+        return cls(**value)
+    except ValueError as exc:
+        raise ValueError(f"{name}.{exc}") from None
+
+
 def make_config(cls: type[SlewConfig], kwargs: dict[str, Any]) -> SlewConfig:
     """``cls(**kwargs)`` with an unknown argument named in a ``ValueError`` (not a
-    ``TypeError`` from the dataclass)."""
+    ``TypeError`` from the dataclass); ``cluster`` and ``spacecraft`` may be mappings of
+    their fields (:data:`PLAIN_DATA_KWARGS`), built here."""
     known = {f.name for f in fields(cls)}
     unknown = [k for k in kwargs if k not in known]
     if unknown:
         raise ValueError(
             f"unknown argument(s) {unknown!r} for {cls.__name__}; known: {', '.join(sorted(known))}"
         )
+    kwargs = {
+        k: _from_mapping(k, PLAIN_DATA_KWARGS[k], v)
+        if k in PLAIN_DATA_KWARGS and isinstance(v, dict)
+        else v
+        for k, v in kwargs.items()
+    }
     return cls(**kwargs)
 
 

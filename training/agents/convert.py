@@ -161,6 +161,7 @@ def convert(
             num_timesteps=model.num_timesteps,
             residual=record.residual if record is not None else None,
             residual_scale=record.residual_scale if record is not None else None,
+            action_map=record.action_map if record is not None else None,
         )
     except ValueError as exc:
         raise ValueError(f"convert: {files.model}: {exc}") from None
@@ -187,6 +188,7 @@ def convert(
         "env_id": env_id,
         "env_kwargs": env_kwargs,
         "residual": record.residual if record is not None else None,
+        "action_map": record.action_map if record is not None else None,
         "num_timesteps": int(model.num_timesteps),
         **check,
         "removed": removed,
@@ -219,6 +221,8 @@ def _check_conversion(model: Any, vn: Any, out: Path) -> dict[str, Any]:
     compiled = agent_policy(meta, state, safe_norm, f"convert: {out}")
     flat = obs.reshape(len(obs), -1)
     fast, _ = compiled.predict(obs)
+    # SB3's policy acts in the agent's units; the env saw them through its action map
+    expected = meta.action_map.apply(expected)
     diff = np.abs(fast.reshape(len(obs), -1) - expected.reshape(len(obs), -1))
     bound = rounding_bound(compiled.actor, flat)
     if np.any(diff > bound):

@@ -13,12 +13,14 @@ opset                  :data:`OPSET` (17; ONNX's default domain only)
 input                  ``observation``: float32, ``[batch, *observation_shape]``, the
                        env's raw observation (``batch`` is a dynamic axis)
 output                 ``action``: float32, ``[batch, *action_shape]``, the deterministic
-                       action in the env's action box; for a residual agent
-                       ``residual_action``, the correction ``a_rl``: the flight code adds
-                       it to its base law as ``clip(a_base + scale * a_rl, -1, 1)``
+                       action in the env's action box (the agent's action map
+                       applied); for a residual agent ``residual_action``, the correction
+                       ``a_rl`` (mapped): the flight code adds it to its base law as
+                       ``clip(a_base + scale * a_rl, -1, 1)``
 metadata_props         ``format`` (``cmg-gym-agent-onnx``), ``algo``, ``env_id``,
                        ``env_kwargs`` (JSON), ``residual``, ``residual_scale``,
-                       ``num_timesteps``, ``memory``
+                       ``num_timesteps``, ``memory``, ``action_map`` (JSON; absent for
+                       the identity)
 =====================  ===============================================================
 
 An agent with a memory (:mod:`training.agents.memory`) reads its memory's input: ``observation``
@@ -30,7 +32,9 @@ The normalization runs in float64, as ``VecNormalize`` computes it, then the net
 float32: ``Flatten, Cast(double), Sub(mean), Div(sqrt(var + eps)), Clip(+-clip_obs),
 Cast(float)``, per layer ``MatMul, Add, activation``, then ``Clip`` (PPO) or ``Tanh``
 and the rescaling ``low + 0.5 * (t + 1) * (high - low)`` (SAC, TD3) and a final clip
-to the box, ``Reshape``.
+to the box, then the action map if the agent has one (``Mul(s)``; or ``Mul(a, a),
+Mul(1 - s), Add(s), Mul(a)`` for the cubic) and a clip to [-1, 1], the compiled path's
+float32 operations in its order; ``Reshape``.
 
 ``cmg-gym export SRC --trust --out DIR [--env-id ID --env-kwarg K=V ...]`` converts SB3's
 own files (a ``cmg-gym train`` run, an RL Baselines3 Zoo run directory, any model or
@@ -53,6 +57,7 @@ from typing import Any
 import numpy as np
 
 from cmg_gym.io import atomic_write, write_json
+from training.agents.action_map import action_map_json
 from training.agents.convert import add_conversion_arguments, conversion_env
 from training.agents.inference import AgentPolicy, MlpActor, rounding_bound
 
@@ -164,8 +169,30 @@ def onnx_model(policy: AgentPolicy) -> Any:
     nodes += [
         helper.make_node("Max", [x, low], ["above_low"], name="clip_low"),
         helper.make_node("Min", ["above_low", high], ["in_box"], name="clip_high"),
-        helper.make_node("Reshape", ["in_box", const("action_shape", [-1, *act_shape], np.int64)], [output], name="reshape"),
-    ]  # fmt: skip
+    ]
+    x = "in_box"
+    amap = spec.action_map
+    if not amap.is_identity:
+        # MlpActor's float32 operations in its order (no fused multiply-add in either)
+        s = const("map_scale", amap.scale32)
+        if amap.kind == "linear":
+            nodes.append(helper.make_node("Mul", [s, x], ["map_out"], name="map_linear"))
+        else:
+            nodes += [
+                helper.make_node("Mul", [x, x], ["map_sq"], name="map_square"),
+                helper.make_node("Mul", [const("map_cubic", amap.cubic32), "map_sq"], ["map_c_sq"], name="map_cubic"),
+                helper.make_node("Add", [s, "map_c_sq"], ["map_slope"], name="map_slope"),
+                helper.make_node("Mul", [x, "map_slope"], ["map_out"], name="map_apply"),
+            ]  # fmt: skip
+        lo, hi = const("map_lo", -1.0), const("c_one", 1.0)
+        nodes += [
+            helper.make_node("Max", ["map_out", lo], ["map_above"], name="map_clip_low"),
+            helper.make_node("Min", ["map_above", hi], ["mapped"], name="map_clip_high"),
+        ]
+        x = "mapped"
+    nodes.append(
+        helper.make_node("Reshape", [x, const("action_shape", [-1, *act_shape], np.int64)], [output], name="reshape"),
+    )  # fmt: skip
     graph = helper.make_graph(
         nodes,
         f"cmg_gym_{meta.algo}_actor",
@@ -192,6 +219,8 @@ def onnx_model(policy: AgentPolicy) -> Any:
         "num_timesteps": str(meta.num_timesteps),
         "memory": str(meta.memory),
     }
+    if not amap.is_identity:  # an identity agent's graph stays what it was, to the byte
+        props["action_map"] = json.dumps(action_map_json(amap), sort_keys=True)
     helper.set_model_props(model, props)
     onnx.checker.check_model(model, full_check=True)
     return model

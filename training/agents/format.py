@@ -15,7 +15,10 @@ code it names. An agent directory in this format holds instead:
                             name or null), ``residual_scale`` and ``memory`` (null, or a kind
                             of :mod:`training.agents.memory`: ``"first_observation"``, the
                             network reads ``[obs, first obs of the episode]``; ``"history"``,
-                            the last observations; absent means null)
+                            the last observations; absent means null) and
+                            ``action_map`` (how the agent's output in [-1, 1] becomes the
+                            env's action, ``{"kind", "scale"}``, :mod:`training.agents.action_map`;
+                            absent means the identity)
 ``policy.safetensors``      the SB3 policy's ``state_dict`` (actor and critics), safetensors
 ``normalization.json``      the observation normalization of ``VecNormalize``: ``mean`` and
                             ``var`` (float64 lists), ``clip_obs``, ``epsilon``, ``count``;
@@ -58,6 +61,7 @@ from safetensors.numpy import load as load_safetensors
 from safetensors.numpy import save as save_safetensors
 
 from cmg_gym.io import atomic_write, jsonable, write_json
+from training.agents.action_map import IDENTITY, ActionMap, action_map_json, parse_action_map
 from training.agents.memory import check_memory
 
 if TYPE_CHECKING:
@@ -67,7 +71,13 @@ if TYPE_CHECKING:
     from stable_baselines3.common.vec_env import VecNormalize
 
 FORMAT = "cmg-gym-agent"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""The newest version this cmg-gym writes and reads. Version 2 adds ``action_map``; an
+agent with the identity map is still written as version 1, the same bytes as before, so
+that older readers keep loading it, while an agent with a map is version 2, which older
+readers refuse with their one-line error instead of ignoring the key and acting wrongly."""
+FORMAT_VERSIONS = (1, 2)
+"""The versions :func:`read_agent_files` reads."""
 AGENT_FILE = "agent.json"
 WEIGHTS_FILE = "policy.safetensors"
 NORMALIZATION_FILE = "normalization.json"
@@ -222,6 +232,9 @@ class AgentMetadata:
     """Read from SB3's pickle-based files (with ``trust=True``), not from this format."""
     policy_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
     """The policy's constructor arguments as ``agent.json`` holds them (classes by name)."""
+    action_map: ActionMap = IDENTITY
+    """``a_env = f(a_agent)``, applied after the actor's squashing or clipping
+    (:mod:`training.agents.action_map`); the identity for agents that record none."""
 
 
 # -- writing -----------------------------------------------------------------------------
@@ -291,16 +304,22 @@ def agent_json(
     residual: str | None = None,
     residual_scale: float | None = None,
     memory: str | None = None,
+    action_map: ActionMap | dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The contents of ``agent.json``; ``ValueError`` for an unknown algo, arguments that
-    are not plain data or name a class outside the allowlists, or spaces that are not Box."""
+    are not plain data or name a class outside the allowlists, spaces that are not Box,
+    or an action map that is not valid or not on an action space [-1, 1]^n. ``action_map``
+    (``None``: the identity) is recorded, with format version 2, unless it is the identity."""
     if algo not in POLICY_CLASS_NAMES:
         raise ValueError(f"export: algo must be one of {sorted(POLICY_CLASS_NAMES)}, got {algo!r}")
     if not _is_plain(jsonable(env_kwargs)):
         raise ValueError(f"export: env_kwargs must be plain JSON data, got {env_kwargs!r}")
-    return {
+    mapped = action_map_json(parse_action_map(action_map, "export: action_map"))
+    if mapped is not None:
+        _check_unit_box(action_space, "export: action_map")
+    meta = {
         "format": FORMAT,
-        "format_version": FORMAT_VERSION,
+        "format_version": 1 if mapped is None else FORMAT_VERSION,
         "algo": algo,
         "env_id": env_id,
         "env_kwargs": env_kwargs,
@@ -313,6 +332,17 @@ def agent_json(
         "residual_scale": residual_scale,
         "memory": check_memory(memory),
     }
+    if mapped is not None:
+        meta["action_map"] = mapped
+    return meta
+
+
+def _check_unit_box(space: spaces.Space, where: str) -> None:
+    """A map sends [-1, 1] into [-1, 1]: the action space must be that box."""
+    if not (
+        isinstance(space, spaces.Box) and np.all(space.low == -1.0) and np.all(space.high == 1.0)
+    ):
+        raise ValueError(f"{where}: needs the action space [-1, 1]^n, got {space}")
 
 
 def write_agent_files(
@@ -349,9 +379,11 @@ def export_agent(
     residual: str | None = None,
     residual_scale: float | None = None,
     memory: str | None = None,
+    action_map: ActionMap | dict[str, Any] | None = None,
 ) -> Path:
     """Write ``policy`` (an SB3 policy of ``algo``) to ``out_dir`` in this format (see
-    :func:`write_agent_files`). Returns ``out_dir``."""
+    :func:`write_agent_files`); ``action_map``: the map the agent was trained with (its
+    output is the policy's before the map). Returns ``out_dir``."""
     if algo not in POLICY_CLASS_NAMES:
         raise ValueError(f"export: algo must be one of {sorted(POLICY_CLASS_NAMES)}, got {algo!r}")
     cls = _sb3_classes()["POLICY_CLASSES"][algo]
@@ -370,6 +402,7 @@ def export_agent(
         residual=residual,
         residual_scale=residual_scale,
         memory=memory,
+        action_map=action_map,
     )
     state = {k: v.detach().cpu().numpy() for k, v in policy.state_dict().items()}
     return write_agent_files(out_dir, meta, state, normalization)
@@ -568,10 +601,10 @@ def read_agent_files(
     if meta.get("format") != FORMAT:
         raise ValueError(f"policy: {meta_path}: 'format' must be {FORMAT!r}")
     version = meta.get("format_version")
-    if version != FORMAT_VERSION:
+    if isinstance(version, bool) or version not in FORMAT_VERSIONS:
         raise ValueError(
             f"policy: {meta_path}: format_version {version!r} is not supported "
-            f"(this cmg-gym reads {FORMAT_VERSION})"
+            f"(this cmg-gym reads {', '.join(map(str, FORMAT_VERSIONS))})"
         )
     algo = meta.get("algo")
     if algo not in POLICY_CLASS_NAMES:
@@ -599,6 +632,10 @@ def read_agent_files(
         raise ValueError(f"policy: {meta_path}: num_timesteps must be an integer")
     kwargs = _policy_kwargs_from_json(meta.get("policy_kwargs"), f"policy: {meta_path}")
     memory = check_memory(meta.get("memory"), f"policy: {meta_path}: memory")
+    where = f"policy: {meta_path}: action_map"
+    action_map = parse_action_map(meta.get("action_map"), where)
+    if not action_map.is_identity:
+        _check_unit_box(act_space, where)
 
     weights_path = agent_dir / WEIGHTS_FILE
     if not weights_path.is_file():
@@ -629,6 +666,7 @@ def read_agent_files(
         memory=memory,
         source=str(agent_dir),
         policy_kwargs=kwargs,
+        action_map=action_map,
     )
     return metadata, state, normalization
 
@@ -667,9 +705,10 @@ def model_exporter(
     residual: str | None,
     scale: float | None,
     memory: str | None = None,
+    action_map: ActionMap | None = None,
 ) -> Callable[[BaseAlgorithm, str | Path], Path]:
     """``export(model, out_dir)`` for the models of one run: its policy, its
-    ``VecNormalize`` statistics and the run's env, residual and memory settings."""
+    ``VecNormalize`` statistics and the run's env, residual, memory and action map."""
 
     def export(model: BaseAlgorithm, out_dir: str | Path) -> Path:
         return export_agent(
@@ -683,6 +722,7 @@ def model_exporter(
             residual=residual,
             residual_scale=scale,
             memory=memory,
+            action_map=action_map,
         )
 
     return export

@@ -13,7 +13,11 @@ holds them) and the deterministic action of SB3's ``predict``:
   ``squash_output``: ``tanh`` of the mean, rescaled to the box);
 * SAC: ``tanh`` of the actor's mean (with gSDE first clipped to ``+-clip_mean``),
   rescaled from [-1, 1] to the box;
-* TD3: the actor's ``tanh`` output rescaled to the box.
+* TD3: the actor's ``tanh`` output rescaled to the box;
+
+then the agent's action map (:mod:`training.agents.action_map`), where it records one:
+``s a`` or ``a (s + (1 - s) a^2)`` in float32, clipped to [-1, 1], in the same order of
+operations as :meth:`ActionMap.apply` (so the two agree to the bit).
 
 Why compiled and not numpy: at batch 1 the work is a few thousand multiply-adds, and
 numpy's per-call overhead (one call per layer, activation and normalization step)
@@ -42,6 +46,7 @@ import numba
 import numpy as np
 from gymnasium import spaces
 
+from training.agents.action_map import IDENTITY, ActionMap
 from training.agents.format import ACTIVATION_NAMES, AgentMetadata, ObsNormalization
 
 _LIPSCHITZ = {"GELU": 1.13, "SiLU": 1.1}
@@ -139,6 +144,8 @@ class ActorSpec:
     low: np.ndarray
     """The action box, float32, flat."""
     high: np.ndarray
+    action_map: ActionMap = IDENTITY
+    """Applied to the action in the box (:mod:`training.agents.action_map`)."""
 
 
 def actor_from_state(
@@ -148,9 +155,10 @@ def actor_from_state(
     observation_space: spaces.Box,
     action_space: spaces.Box,
     where: str,
+    action_map: ActionMap = IDENTITY,
 ) -> ActorSpec:
     """The actor of an SB3 policy of ``algo`` from its ``state_dict`` arrays and its
-    ``policy_kwargs`` (as ``agent.json`` holds them). ``ValueError`` starting with
+    ``policy_kwargs`` (as ``agent.json`` holds them), with ``action_map`` after it. ``ValueError`` starting with
     ``where`` (the weights file) for an argument this path does not know, a missing
     weight or one of another shape than the arguments and spaces give."""
     if algo not in _READ_KWARGS:
@@ -196,6 +204,7 @@ def actor_from_state(
         mean_clip,
         np.asarray(action_space.low, dtype=np.float32).ravel(),
         np.asarray(action_space.high, dtype=np.float32).ravel(),
+        action_map,
     )
 
 
@@ -261,14 +270,17 @@ def _activate(x: np.float32, code: int) -> np.float32:
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _mlp_forward(obs, shift, scale, clip_obs, weights, biases, codes, squash, mean_clip, box, out):
-    """Actions of a batch: ``out[r] = head(layers(normalize(obs[r])))``; ``False`` (and
-    ``out`` incomplete) if an observation is not finite.
+def _mlp_forward(
+    obs, shift, scale, clip_obs, weights, biases, codes, squash, mean_clip, box, amap, out
+):
+    """Actions of a batch: ``out[r] = map(head(layers(normalize(obs[r]))))``; ``False``
+    (and ``out`` incomplete) if an observation is not finite.
 
     ``obs`` (N, d) float32; ``shift``, ``scale`` (d,) float64 and ``clip_obs``: the
     normalization ``clip((obs - shift) / scale, -clip_obs, clip_obs)``; ``weights``
     ((in, out) float32) and ``biases`` tuples of the layers, ``codes`` their activations;
-    ``box`` (2, a) float32: the action box's low and high rows.
+    ``box`` (2, a) float32: the action box's low and high rows; ``amap``: the action
+    map's code (0: none, 1: linear, 2: cubic), ``s`` and ``1 - s`` as float32.
     """
     width = obs.shape[1]
     for w in weights:
@@ -277,6 +289,7 @@ def _mlp_forward(obs, shift, scale, clip_obs, weights, biases, codes, squash, me
     h = np.empty(width, np.float32)
     low, high = box[0], box[1]
     half, one = np.float32(0.5), np.float32(1.0)
+    map_code, map_s, map_c = amap
     for r in range(obs.shape[0]):
         for j in range(obs.shape[1]):
             v = obs[r, j]
@@ -313,7 +326,14 @@ def _mlp_forward(obs, shift, scale, clip_obs, weights, biases, codes, squash, me
                 # SB3's unscale_action, in its float32 order of operations (libm's
                 # tanh: a few values per observation, where its accuracy counts most)
                 y = low[i] + half * (np.tanh(y) + one) * (high[i] - low[i])
-            out[r, i] = min(max(y, low[i]), high[i])
+            y = min(max(y, low[i]), high[i])
+            # The action map, in ActionMap.apply's order of operations; the box is
+            # [-1, 1] where a map is recorded (the format checks it).
+            if map_code == 1:
+                y = min(max(map_s * y, -one), one)
+            elif map_code == 2:
+                y = min(max(y * (map_s + map_c * (y * y)), -one), one)
+            out[r, i] = y
     return True
 
 
@@ -344,6 +364,8 @@ class MlpActor:
         self._codes = np.array([ACTIVATION_CODES[layer.activation] for layer in spec.layers])
         self._box = np.stack([spec.low, spec.high])
         self._mean_clip = np.float32(spec.mean_clip)
+        amap = spec.action_map
+        self._map = (amap.code, amap.scale32, amap.cubic32)
         self.n_obs, self.n_act = n_obs, spec.low.size
 
     def act(
@@ -356,7 +378,7 @@ class MlpActor:
         out = np.empty((obs.shape[0], self.n_act), dtype=np.float32)
         finite = _mlp_forward(
             obs, self.obs_shift, self.obs_scale, self.obs_clip, self._weights, self._biases,
-            self._codes, self.spec.squash, self._mean_clip, self._box, out,
+            self._codes, self.spec.squash, self._mean_clip, self._box, self._map, out,
         )  # fmt: skip
         if not finite:
             raise ValueError("observation: contains NaN or inf")
@@ -383,6 +405,10 @@ def rounding_bound(actor: MlpActor, obs: np.ndarray) -> np.ndarray:
         low, high = spec.low.astype(np.float64), spec.high.astype(np.float64)
         # plus the rounding of the rescaling itself, of the size of the box's numbers
         m = m * 0.5 * (high - low) + np.abs(low) + np.abs(high) + (high - low)
+    amap = spec.action_map
+    if not amap.is_identity:
+        # the map stretches the error by at most its slope, and rounds (a few ulp of 1)
+        m = amap.lipschitz * m + 4.0
     return np.finfo(np.float32).eps * m
 
 
@@ -449,5 +475,6 @@ def agent_policy(
         metadata.observation_space,
         metadata.action_space,
         where,
+        metadata.action_map,
     )
     return AgentPolicy(MlpActor(spec, normalization), metadata, env_mismatch)

@@ -44,6 +44,7 @@ import numpy as np
 
 import cmg_gym  # noqa: F401  (registers the env ids)
 from baselines.policy import Policy
+from training.agents.action_map import parse_action_map
 from training.agents.format import (
     AGENT_FILE,
     POLICY_CLASS_NAMES,
@@ -323,6 +324,7 @@ def _sb3_agent(
         source=str(path),
         trusted=True,
         policy_kwargs=policy_kwargs_json(policy),
+        action_map=parse_action_map(record.action_map if record is not None else None, str(path)),
     )
     return meta, policy, ObsNormalization.from_vec_normalize(vn)
 

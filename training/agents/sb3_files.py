@@ -8,13 +8,16 @@ Three layouts are recognised (nothing here unpickles or imports torch):
                        ``RUN/checkpoints/model_<N>_steps.zip`` with
                        ``model_vecnormalize_<N>_steps.pkl``; ``run.json`` records the env
                        id (runs before env ids were recorded trained ``CMGSlew-v0``), the
-                       env kwargs, the algorithm and the residual base and scale
+                       env kwargs, the algorithm, the residual base and scale and the
+                       action map
 RL Baselines3 Zoo run  ``logs/<algo>/<ENV>_<k>/{<ENV>.zip, best_model.zip,
                        rl_model_<N>_steps.zip, <ENV>/{args.yml, config.yml,
                        vecnormalize.pkl}}``; ``args.yml`` records the env id (``env``), the
                        algorithm and command-line env kwargs, ``config.yml`` the
                        hyperparameters: ``env_kwargs`` (overridden by the command line's, as
-                       the Zoo does), ``normalize``, ``env_wrapper``, ``frame_stack``
+                       the Zoo does), ``normalize``, ``env_wrapper`` (the residual wrapper
+                       and, outside it, :data:`~training.agents.action_map.ZOO_WRAPPER`:
+                       the action map), ``frame_stack``
 a plain zip            ``model.save()``'s zip, with a ``vecnormalize.pkl`` beside it if the
                        run normalized; it records no env
 =====================  =====================================================================
@@ -38,6 +41,7 @@ from typing import Any
 import yaml
 
 from cmg_gym.io import read_json_object
+from training.agents.action_map import ZOO_WRAPPER, check_action_map
 from training.agents.residual import DEFAULT_SCALE, check_scale
 
 RUN_FILE = "run.json"
@@ -63,6 +67,8 @@ class TrainingRecord:
     residual_scale: float | None = None
     normalize_obs: bool | None = None
     """Whether the run normalized observations (``None``: not recorded)."""
+    action_map: dict[str, Any] | None = None
+    """The agent's action map as JSON (``None``: the identity)."""
 
 
 @dataclass(frozen=True)
@@ -154,10 +160,14 @@ def _normalizes_obs(value: Any, path: Path) -> bool:
     return bool(value.get("norm_obs", True))
 
 
-def _zoo_residual(hp: dict[str, Any], path: Path) -> tuple[str | None, float | None]:
-    """The residual base and scale an ``env_wrapper`` entry sets, or ``(None, None)``;
-    ``ValueError`` for any wrapper that is not :data:`RESIDUAL_WRAPPER`, a ``frame_stack``
-    or a ``vec_env_wrapper`` (they change what the agent sees or does)."""
+def _zoo_residual(
+    hp: dict[str, Any], path: Path
+) -> tuple[str | None, float | None, dict[str, Any] | None]:
+    """The residual base and scale and the action map an ``env_wrapper`` entry sets, or
+    ``(None, None, None)``; ``ValueError`` for any wrapper that is not
+    :data:`RESIDUAL_WRAPPER` or :data:`~training.agents.action_map.ZOO_WRAPPER` (outside
+    it: the map shapes the correction), a ``frame_stack`` or a ``vec_env_wrapper`` (they
+    change what the agent sees or does)."""
     for key in ("frame_stack", "vec_env_wrapper"):
         if hp.get(key) is not None:
             raise ValueError(
@@ -166,11 +176,20 @@ def _zoo_residual(hp: dict[str, Any], path: Path) -> tuple[str | None, float | N
             )
     wrapper = hp.get("env_wrapper")
     if wrapper is None:
-        return None, None
-    items = wrapper if isinstance(wrapper, list) else [wrapper]
+        return None, None, None
+    items = list(wrapper) if isinstance(wrapper, list) else [wrapper]
+    action_map = None
+    last = items[-1] if items else None
+    if isinstance(last, dict) and len(last) == 1 and next(iter(last)) == ZOO_WRAPPER:
+        # the Zoo applies its wrappers in order: the last is outermost, next to the agent
+        action_map = check_action_map(last[ZOO_WRAPPER], f"policy: {path}: {ZOO_WRAPPER}")
+        items.pop()
+        if not items:
+            return None, None, action_map
     if len(items) != 1:
         raise ValueError(
-            f"policy: {path}: env_wrapper {wrapper!r}: only {RESIDUAL_WRAPPER} alone can be converted"
+            f"policy: {path}: env_wrapper {wrapper!r}: only {RESIDUAL_WRAPPER}, then "
+            f"{ZOO_WRAPPER} outermost, can be converted"
         )
     item = items[0]
     name, kwargs = (
@@ -188,7 +207,7 @@ def _zoo_residual(hp: dict[str, Any], path: Path) -> tuple[str | None, float | N
         scale = check_scale(kwargs.get("scale", DEFAULT_SCALE))
     except ValueError as exc:
         raise ValueError(f"policy: {path}: {exc}") from None
-    return base, scale
+    return base, scale, action_map
 
 
 def zoo_record(params_dir: Path) -> TrainingRecord:
@@ -205,7 +224,7 @@ def zoo_record(params_dir: Path) -> TrainingRecord:
     kwargs = args.get("env_kwargs") or hp.get("env_kwargs") or {}
     if not isinstance(kwargs, dict) or not all(isinstance(k, str) for k in kwargs):
         raise ValueError(f"policy: {config_path}: env_kwargs must be a mapping, got {kwargs!r}")
-    residual, scale = _zoo_residual(hp, config_path)
+    residual, scale, action_map = _zoo_residual(hp, config_path)
     return TrainingRecord(
         env_id=env_id,
         env_kwargs=dict(kwargs),
@@ -214,6 +233,7 @@ def zoo_record(params_dir: Path) -> TrainingRecord:
         residual=residual,
         residual_scale=scale,
         normalize_obs=_normalizes_obs(hp.get("normalize"), config_path),
+        action_map=action_map,
     )
 
 
@@ -252,6 +272,9 @@ def run_record(path: Path) -> TrainingRecord | None:
     if residual is not None and (isinstance(scale, bool) or not isinstance(scale, (int, float))):
         raise ValueError(f"policy: {path}: residual {residual!r} needs a numeric residual_scale")
     algo = run.get("algo")
+    action_map = run.get("action_map")
+    if action_map is not None:
+        action_map = check_action_map(action_map, f"policy: {path}: action_map")
     return TrainingRecord(
         env_id=str(run.get("env_id", CMG_V0)),
         env_kwargs=dict(run["env_kwargs"]),
@@ -259,6 +282,7 @@ def run_record(path: Path) -> TrainingRecord | None:
         algo=algo if isinstance(algo, str) else None,
         residual=residual,
         residual_scale=float(scale) if residual is not None else None,
+        action_map=action_map,
     )
 
 

@@ -3,8 +3,8 @@
 A run directory holds everything needed to use, inspect or continue a run:
 
 ``config.yml`` (the hyperparameters used, RL Zoo layout: one top-level key, the env
-id), ``run.json`` (algo, env id and kwargs, seed, envs, residual base, command
-lines), the final agent in the safe format of :mod:`training.agents.format`
+id), ``run.json`` (algo, env id and kwargs, seed, envs, residual base, action map,
+command lines), the final agent in the safe format of :mod:`training.agents.format`
 (``agent.json``, ``policy.safetensors``, ``normalization.json``: what
 :func:`training.agents.loading.load_policy` loads) and in SB3's own (``model.zip``,
 ``vecnormalize.pkl``), ``best/`` (the best agent on the evaluation set, both formats),
@@ -16,6 +16,14 @@ lines), the final agent in the safe format of :mod:`training.agents.format`
 user's own run's files, and says so. ``--init-from AGENT_DIR`` starts a new run from a
 trained agent's weights and observation statistics, read from its safe format (nothing
 unpickled): fine-tuning, e.g. a nominal agent under domain randomization.
+
+Two config keys beyond the Zoo's: ``action_map`` (``dict(kind='cubic', scale=0.02)`` or a
+mapping; :mod:`training.agents.action_map`), the map from the agent's output to the env's
+action, applied in the training env (:class:`~training.learning.vec_env.ActionMapVecEnv`)
+so that SB3 learns in the agent's units, and recorded in ``run.json`` and ``agent.json``;
+and ``memory``. ``env_kwargs`` may set the cluster and the spacecraft as mappings of their
+fields (``cluster: {max_gimbal_rate: 0.05}``, :func:`cmg_gym.config.make_config`), which
+the run records as given (JSON) and every env of the run builds into the dataclass.
 """
 
 from __future__ import annotations
@@ -57,6 +65,13 @@ from stable_baselines3.common.vec_env import (
 
 from baselines.evaluation import MIN_MEASURE_TARGET, EvaluationResult, evaluate
 from cmg_gym.io import atomic_write, read_json_object, write_json
+from training.agents.action_map import (
+    IDENTITY,
+    ActionMap,
+    ActionMapWrapper,
+    action_map_json,
+    parse_action_map,
+)
 from training.agents.format import (
     ACTIVATIONS,
     AGENT_FILE,
@@ -80,7 +95,7 @@ from training.learning.imitation import (
     rollout_tasks,
 )
 from training.learning.residual import DEFAULT_SCALE, ResidualVecEnv, ResidualWrapper, check_scale
-from training.learning.vec_env import ENV_ID, MemoryVecEnv, SB3VecEnv
+from training.learning.vec_env import ENV_ID, ActionMapVecEnv, MemoryVecEnv, SB3VecEnv
 
 CONFIG_DIR = Path(__file__).parent.parent / "configs"
 RESIDUAL_WRAPPER = "training.residual.ResidualWrapper"
@@ -212,6 +227,8 @@ class TrainSpec:
     """What the agent remembers between steps (:data:`training.agents.memory.MEMORY_KINDS`)."""
     imitation: ImitationConfig | None = None
     """Learning from an expert before RL (behaviour cloning, DAgger; :mod:`training.learning.imitation`)."""
+    action_map: ActionMap = IDENTITY
+    """From the agent's output to the env's action (:mod:`training.agents.action_map`)."""
 
     @classmethod
     def from_hyperparams(
@@ -263,6 +280,10 @@ class TrainSpec:
         if "train_freq" in hp and isinstance(hp["train_freq"], list):
             hp["train_freq"] = tuple(hp["train_freq"])
         memory = check_memory(hp.pop("memory", None))
+        action_map = hp.pop("action_map", None)
+        if isinstance(action_map, str):
+            action_map = _eval_kwargs(action_map, "action_map")
+        action_map = parse_action_map(action_map, "config: action_map")
         imitation = hp.pop("imitation", None)
         if imitation is not None:
             imitation = ImitationConfig.from_dict(imitation)
@@ -271,6 +292,9 @@ class TrainSpec:
                 raise ValueError("imitation: not with a residual agent")
             if algo != "ppo":
                 raise ValueError(f"imitation: implemented for ppo, not {algo}")
+            if not action_map.is_identity:
+                # the expert's actions are in the env's units, not the agent's
+                raise ValueError("imitation: not with an action_map (the expert acts in env units)")
         noise_type, noise_std = hp.pop("noise_type", None), hp.pop("noise_std", None)
         if noise_type is not None:
             if noise_type != "normal":
@@ -291,6 +315,7 @@ class TrainSpec:
             noise_std=None if noise_type is None else float(noise_std),
             memory=memory,
             imitation=imitation,
+            action_map=action_map,
         )
 
     def algo_arguments(self, action_space: Any) -> dict[str, Any]:
@@ -304,30 +329,45 @@ class TrainSpec:
         return kwargs
 
 
+def _wrap_env(env: Any, spec: TrainSpec) -> Any:
+    """One env of a spec with its residual wrapper and, outside it, its action map (the
+    ``wrapper_class`` of the subproc and dummy backends; picklable through ``partial``)."""
+    if spec.residual is not None:
+        env = ResidualWrapper(env, base=spec.residual, scale=spec.residual_scale)
+    if not spec.action_map.is_identity:
+        env = ActionMapWrapper(env, spec.action_map.kind, spec.action_map.scale)
+    return env
+
+
+def _wrap_vec_env(venv: SB3VecEnv, spec: TrainSpec) -> VecEnv:
+    """A native batched env with the spec's residual wrapper and action map (outside)."""
+    out: VecEnv = venv
+    if spec.residual is not None:
+        out = ResidualVecEnv(out, venv.config, spec.residual, spec.residual_scale)
+    if not spec.action_map.is_identity:  # no wrapper at all for the identity: as before
+        out = ActionMapVecEnv(out, spec.action_map)
+    return out
+
+
 def make_env(spec: TrainSpec, n_envs: int, seed: int | None, backend: str = "native") -> VecEnv:
     """The monitored (not yet normalized) SB3 env of a spec, on the chosen backend."""
     if backend not in VEC_BACKENDS:
         raise ValueError(f"vec env: expected one of {VEC_BACKENDS}, got {backend!r}")
     if backend == "native":
-        venv: VecEnv = SB3VecEnv(n_envs, env_id=spec.env_id, **spec.env_kwargs)
-        if spec.residual is not None:
-            venv = ResidualVecEnv(venv, venv.config, spec.residual, spec.residual_scale)
+        venv: VecEnv = _wrap_vec_env(SB3VecEnv(n_envs, env_id=spec.env_id, **spec.env_kwargs), spec)
         venv = VecMonitor(venv)
         if spec.memory is not None:
             venv = MemoryVecEnv(venv, spec.memory)
     else:
         if spec.memory is not None:
             raise ValueError(f"memory: only with the native vec env, not {backend!r}")
-        wrapper, wrapper_kwargs = None, None
-        if spec.residual is not None:
-            wrapper = ResidualWrapper
-            wrapper_kwargs = {"base": spec.residual, "scale": spec.residual_scale}
+        wrapped = spec.residual is not None or not spec.action_map.is_identity
         venv = make_vec_env(
             spec.env_id,
             n_envs=n_envs,
             env_kwargs=spec.env_kwargs,
-            wrapper_class=wrapper,
-            wrapper_kwargs=wrapper_kwargs,
+            wrapper_class=_wrap_env if wrapped else None,
+            wrapper_kwargs={"spec": spec} if wrapped else None,
             vec_env_cls=SubprocVecEnv if backend == "subproc" else DummyVecEnv,
         )
     if seed is not None:
@@ -350,9 +390,9 @@ class FixedSeedVecEnv(SB3VecEnv):
 
 def make_eval_env(spec: TrainSpec, episodes: int, seed: int = EVAL_SEED) -> VecEnv:
     """One episode per sub-env of a fixed seeded set, raw rewards, frozen normalization."""
-    venv: VecEnv = FixedSeedVecEnv(episodes, seed, spec.env_id, **spec.env_kwargs)
-    if spec.residual is not None:
-        venv = ResidualVecEnv(venv, venv.config, spec.residual, spec.residual_scale)
+    venv: VecEnv = _wrap_vec_env(
+        FixedSeedVecEnv(episodes, seed, spec.env_id, **spec.env_kwargs), spec
+    )
     venv = VecMonitor(venv)
     if spec.memory is not None:
         venv = MemoryVecEnv(venv, spec.memory)
@@ -739,6 +779,11 @@ def _initial_agent(path: Any, algo: str, spec: TrainSpec, seed: int) -> InitialA
         raise ValueError(f"--init-from: {agent_dir} is a {meta.algo} agent, this run trains {algo}")
     if meta.residual is not None or spec.residual is not None:
         raise ValueError("--init-from: residual agents are not supported")
+    if meta.action_map != spec.action_map:
+        raise ValueError(
+            f"--init-from: {agent_dir} has the action map {action_map_json(meta.action_map)}, "
+            f"the config's is {action_map_json(spec.action_map)} (None: the identity)"
+        )
     probe_env = make_env(spec, 1, seed)
     try:
         for name, ours, theirs in (
@@ -875,6 +920,7 @@ def train(
             "vec_env": vec_env,
             "residual": residual,
             "residual_scale": spec.residual_scale if residual else None,
+            "action_map": action_map_json(spec.action_map),
             "env_kwargs": spec.env_kwargs,
             "eval_episodes": eval_episodes,
             "eval_seed": EVAL_SEED,
@@ -887,7 +933,7 @@ def train(
     write_json(run_dir / "run.json", run)
     export = model_exporter(
         algo, spec.env_id, spec.env_kwargs, residual, spec.residual_scale if residual else None,
-        spec.memory,
+        spec.memory, spec.action_map,
     )  # fmt: skip
 
     venv = make_env(spec, n_envs, seed, vec_env)
@@ -975,6 +1021,7 @@ def train(
         "algo": algo,
         "env_id": spec.env_id,
         "residual": residual,
+        "action_map": action_map_json(spec.action_map),
         "timesteps": int(model.num_timesteps),
         "target_timesteps": spec.n_timesteps,
         "n_envs": n_envs,

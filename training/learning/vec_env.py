@@ -6,6 +6,8 @@ SB3 steps its vectorized envs with its own contract, not Gymnasium's ``VectorEnv
 in the same step and its last observation is in ``info["terminal_observation"]``.
 This adapter runs the batched env in ``SAME_STEP`` autoreset mode, which has exactly
 those semantics, so all sub-envs still advance in one compiled kernel call.
+:class:`MemoryVecEnv` and :class:`ActionMapVecEnv` are the training wrappers of agents
+with a memory and with an action map.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 )
 
 import cmg_gym  # noqa: F401  (registers the env ids)
+from training.agents.action_map import ActionMap
 from training.agents.memory import Memory
 
 ENV_ID = "CMGSlew-v0"
@@ -159,3 +162,28 @@ class MemoryVecEnv(VecEnvWrapper):
         # SB3 autoresets: where an episode ended, obs is the next episode's first
         self.state = self.memory.update(self.state, obs, dones)
         return self.memory.input(self.state), rewards, dones, infos
+
+
+class ActionMapVecEnv(VecEnvWrapper):
+    """Actions in the agent's units, mapped to the env's by an
+    :class:`~training.agents.action_map.ActionMap` (the training env of an agent with a
+    map: SB3 learns ``a_agent``, the env below steps ``f(a_agent)``, exactly the float32
+    actions the compiled actor gives at inference). The action space stays the env's.
+    Wrap it outside a :class:`~training.learning.residual.ResidualVecEnv`: the map shapes
+    the correction."""
+
+    def __init__(self, venv: VecEnv, action_map: ActionMap) -> None:
+        space = venv.action_space
+        if not (np.all(space.low == -1.0) and np.all(space.high == 1.0)):
+            raise ValueError(f"action_map: needs an action space [-1, 1]^n, got {space}")
+        super().__init__(venv)
+        self.action_map = action_map
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self.venv.step_async(self.action_map.apply(actions))
+
+    def reset(self) -> np.ndarray:
+        return self.venv.reset()
+
+    def step_wait(self) -> VecEnvStepReturn:
+        return self.venv.step_wait()
