@@ -130,6 +130,7 @@ nav:
           - api/baselines.steering_kernel.md
       - training.agents:
           - api/training.agents.md
+          - api/training.agents.action_map.md
           - api/training.agents.convert.md
           - api/training.agents.export.md
           - api/training.agents.format.md

@@ -12,7 +12,8 @@ Modules: :mod:`~training.agents.format` (the safe format: ``agent.json``,
 ``policy.safetensors``, ``normalization.json``), :mod:`~training.agents.loading`
 (:func:`load_policy` and friends), :mod:`~training.agents.shipped` (the shipped agents,
 ``cmg-gym agents``), :mod:`~training.agents.inference` (the compiled forward pass),
-:mod:`~training.agents.memory` (what a student remembers), :mod:`~training.agents.residual`
+:mod:`~training.agents.memory` (what a student remembers),
+:mod:`~training.agents.action_map` (from the agent's output to the env's action), :mod:`~training.agents.residual`
 (a classical base policy plus a learned correction), :mod:`~training.agents.sb3_files`
 (what SB3's files record), :mod:`~training.agents.convert` (SB3/Zoo runs into the safe
 format), :mod:`~training.agents.export` (``cmg-gym export``: ONNX), and
