@@ -303,6 +303,16 @@ def test_a_cluster_set_from_yaml_equals_the_one_built_in_python(tmp_path):
     for venv in (train_env, eval_env):
         assert venv.unwrapped.config.cluster == python
         assert venv.unwrapped.venv.max_gimbal_rate == 0.05
+    # the run's training env steps the mapped actions in that cluster
+    plain = SB3VecEnv(2, env_id="CMGSlew-v1", **{**spec.env_kwargs, "cluster": python})
+    plain.seed(0)
+    plain.reset()
+    train_env.reset()
+    a = np.full((2, 4), 0.5, dtype=np.float32)
+    train_env.step_async(a)
+    plain.step_async(spec.action_map.apply(a))
+    assert np.array_equal(train_env.step_wait()[0], plain.step_wait()[0])
+    for venv in (train_env, eval_env, plain):
         venv.close()
     assert acting_env("CMGSlew-v1", spec.env_kwargs).config.cluster == python
     # and the default of the registered id is unchanged
