@@ -409,3 +409,15 @@ def test_rllib_envs_step_the_mapped_actions(num_envs):
         a = rng.uniform(-1, 1, (n, 4) if num_envs else 4).astype(np.float32)
         obs_m, obs_p = mapped.step(a)[0], plain.step(amap.apply(a))[0]
         assert np.array_equal(obs_m, obs_p)
+
+
+def test_the_zoo_wrapper_form_of_the_map_is_read_by_train(tmp_path):
+    residual = {"training.residual.ResidualWrapper": {"base": "reference", "scale": 0.05}}
+    mapped = {"training.agents.action_map.ActionMapWrapper": {"kind": "linear", "scale": 0.1}}
+    spec = _spec(tmp_path, env_wrapper=[residual, mapped])
+    assert spec.action_map == ActionMap("linear", 0.1) and spec.residual == "reference"
+    assert _spec(tmp_path, env_wrapper=[mapped]).action_map == ActionMap("linear", 0.1)
+    with pytest.raises(ValueError, match="last"):
+        _spec(tmp_path, env_wrapper=[mapped, residual])
+    with pytest.raises(ValueError, match="given twice"):
+        _spec(tmp_path, env_wrapper=[mapped], action_map={"kind": "linear", "scale": 0.1})

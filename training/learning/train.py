@@ -67,6 +67,7 @@ from baselines.evaluation import MIN_MEASURE_TARGET, EvaluationResult, evaluate
 from cmg_gym.io import atomic_write, read_json_object, write_json
 from training.agents.action_map import (
     IDENTITY,
+    ZOO_WRAPPER,
     ActionMap,
     ActionMapWrapper,
     action_map_json,
@@ -239,6 +240,7 @@ class TrainSpec:
         if algo not in ALGOS:
             raise ValueError(f"algo: expected one of {sorted(ALGOS)}, got {algo!r}")
         hp = copy.deepcopy(hp)
+        hp_keys = set(hp)
         n_timesteps = int(float(hp.pop("n_timesteps", 100_000)))
         n_envs = int(hp.pop("n_envs", 1))
         if n_timesteps < (0 if "imitation" in hp else 1) or n_envs < 1:
@@ -262,11 +264,19 @@ class TrainSpec:
             normalize = {**normalize, "gamma": hp["gamma"]}
         base, scale = None, DEFAULT_SCALE
         wrappers = hp.pop("env_wrapper", None)
-        for w in wrappers if isinstance(wrappers, list) else ([wrappers] if wrappers else []):
+        items = wrappers if isinstance(wrappers, list) else ([wrappers] if wrappers else [])
+        wrapped_map = None
+        for k, w in enumerate(items):
             name, kwargs = next(iter(w.items())) if isinstance(w, dict) else (w, {})
+            if name == ZOO_WRAPPER and k == len(items) - 1:
+                # the RL Zoo's form of the action_map key (the Zoo passes unknown keys
+                # to the algorithm): last, outside the residual wrapper
+                wrapped_map = parse_action_map(kwargs or {}, f"env_wrapper: {ZOO_WRAPPER}")
+                continue
             if name != RESIDUAL_WRAPPER:
                 raise ValueError(
-                    f"env_wrapper: only {RESIDUAL_WRAPPER} is supported by cmg-gym train, got {name!r}"
+                    f"env_wrapper: only {RESIDUAL_WRAPPER}, then {ZOO_WRAPPER} last, are "
+                    f"supported by cmg-gym train, got {name!r}"
                 )
             base = (kwargs or {}).get("base", "reference")
             scale = check_scale((kwargs or {}).get("scale", DEFAULT_SCALE))
@@ -284,6 +294,10 @@ class TrainSpec:
         if isinstance(action_map, str):
             action_map = _eval_kwargs(action_map, "action_map")
         action_map = parse_action_map(action_map, "config: action_map")
+        if wrapped_map is not None:
+            if "action_map" in hp_keys:
+                raise ValueError(f"action_map: given twice, as a key and as {ZOO_WRAPPER}")
+            action_map = wrapped_map
         imitation = hp.pop("imitation", None)
         if imitation is not None:
             imitation = ImitationConfig.from_dict(imitation)
@@ -900,6 +914,9 @@ def train(
             hp["env_wrapper"] = [
                 {RESIDUAL_WRAPPER: {"base": residual, "scale": spec.residual_scale}}
             ]
+            if not spec.action_map.is_identity and "action_map" not in hp:
+                # the map came as the Zoo's wrapper: keep it in the recorded config
+                hp["env_wrapper"].append({ZOO_WRAPPER: spec.action_map.to_json()})
         n_envs = spec.n_envs
         stamp = time.strftime("%Y%m%d-%H%M%S")
         name = f"{algo}{'_residual' if residual else ''}-s{seed}-{stamp}"
