@@ -158,9 +158,10 @@ def actor_from_state(
     action_map: ActionMap = IDENTITY,
 ) -> ActorSpec:
     """The actor of an SB3 policy of ``algo`` from its ``state_dict`` arrays and its
-    ``policy_kwargs`` (as ``agent.json`` holds them), with ``action_map`` after it. ``ValueError`` starting with
-    ``where`` (the weights file) for an argument this path does not know, a missing
-    weight or one of another shape than the arguments and spaces give."""
+    ``policy_kwargs`` (as ``agent.json`` holds them), with ``action_map`` after it.
+    ``ValueError`` starting with ``where`` (the weights file) for an argument this path
+    does not know, a missing weight or one of another shape than the arguments and
+    spaces give."""
     if algo not in _READ_KWARGS:
         raise ValueError(f"{where}: algo must be one of {sorted(_READ_KWARGS)}, got {algo!r}")
     unknown = set(policy_kwargs) - _READ_KWARGS[algo] - _IGNORED_KWARGS
