@@ -8,13 +8,13 @@ of [-1, 1]: the agent explores and learns in its own units and the env and its a
 space stay the hardware's, so agents and classical policies are evaluated in the same
 env. Kinds (:data:`ACTION_MAP_KINDS`), both with ``scale`` s in (0, 1]:
 
-=========  ===========================  ==================================================
-``linear``  ``f(a) = s a``              a smaller box: the full output range is +-s
+==========  ============================  =================================================
+``linear``  ``f(a) = s a``                a smaller box: the full output range is +-s
 ``cubic``   ``f(a) = s a + (1 - s) a^3``  slope s at 0 (the resolution of ``linear`` near
-                                         zero), reaching 1 at 1: the full rate limit stays
-                                         at the edge (for large errors, or a saturated
-                                         unloading), derivative ``s + 3 (1 - s) a^2 > 0``
-=========  ===========================  ==================================================
+                                          zero), reaching 1 at 1: the full rate limit stays
+                                          at the edge (for large errors, or a saturated
+                                          unloading), derivative ``s + 3 (1 - s) a^2 > 0``
+==========  ============================  =================================================
 
 Why a cubic and not an exponential or ``sinh`` map: a polynomial is three float32
 multiplies and one add, the same op sequence in numpy, in the compiled actor and in the

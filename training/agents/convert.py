@@ -222,7 +222,8 @@ def _check_conversion(model: Any, vn: Any, out: Path) -> dict[str, Any]:
     flat = obs.reshape(len(obs), -1)
     fast, _ = compiled.predict(obs)
     # SB3's policy acts in the agent's units; the env saw them through its action map
-    expected = meta.action_map.apply(expected)
+    if not meta.action_map.is_identity:
+        expected = meta.action_map.apply(expected)
     diff = np.abs(fast.reshape(len(obs), -1) - expected.reshape(len(obs), -1))
     bound = rounding_bound(compiled.actor, flat)
     if np.any(diff > bound):

@@ -204,7 +204,7 @@ class RLlibPolicy:
                 read_json_object(record, "policy").get("action_map"),
                 f"policy: {record}: action_map",
             )
-            if given is not None and given != recorded:
+            if given is not None and action_map_json(given) != action_map_json(recorded):
                 raise ValueError(
                     f"policy: {record} records the action map {action_map_json(recorded)}, "
                     f"not {action_map_json(given)}"

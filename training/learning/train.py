@@ -793,7 +793,7 @@ def _initial_agent(path: Any, algo: str, spec: TrainSpec, seed: int) -> InitialA
         raise ValueError(f"--init-from: {agent_dir} is a {meta.algo} agent, this run trains {algo}")
     if meta.residual is not None or spec.residual is not None:
         raise ValueError("--init-from: residual agents are not supported")
-    if meta.action_map != spec.action_map:
+    if action_map_json(meta.action_map) != action_map_json(spec.action_map):
         raise ValueError(
             f"--init-from: {agent_dir} has the action map {action_map_json(meta.action_map)}, "
             f"the config's is {action_map_json(spec.action_map)} (None: the identity)"
