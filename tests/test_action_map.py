@@ -421,3 +421,26 @@ def test_the_zoo_wrapper_form_of_the_map_is_read_by_train(tmp_path):
         _spec(tmp_path, env_wrapper=[mapped, residual])
     with pytest.raises(ValueError, match="given twice"):
         _spec(tmp_path, env_wrapper=[mapped], action_map={"kind": "linear", "scale": 0.1})
+
+
+def test_init_from_refuses_an_agent_with_another_map(source, tmp_path):
+    from training.learning.train import _initial_agent
+
+    path = source[0]
+    if path.name != "ppo_v1_s0":
+        pytest.skip("one PPO agent is enough")
+    out = _mapped_copy(source, ActionMap("cubic", 0.02), tmp_path / "agent")
+    hp = yaml.safe_load((Path(__file__).parent.parent / "training/configs/ppo_v1.yml").read_text())
+    config = hp["CMGSlew-v1"]
+    plain = TrainSpec.from_hyperparams("ppo", config, env_id="CMGSlew-v1")
+    with pytest.raises(ValueError, match="--init-from: .* action map"):
+        _initial_agent(out, "ppo", plain, 0)
+    # the identity however written is the identity: no map and cubic at scale 1 agree
+    same = TrainSpec.from_hyperparams(
+        "ppo", {**config, "action_map": {"kind": "cubic", "scale": 1.0}}, env_id="CMGSlew-v1"
+    )
+    assert _initial_agent(path, "ppo", same, 0).record["path"] == str(path)
+    mapped = TrainSpec.from_hyperparams(
+        "ppo", {**config, "action_map": {"kind": "cubic", "scale": 0.02}}, env_id="CMGSlew-v1"
+    )
+    assert _initial_agent(out, "ppo", mapped, 0).record["path"] == str(out)
