@@ -389,18 +389,22 @@ def test_a_run_with_a_map_records_it_and_its_agents_act_with_it(tmp_path):
 
 @pytest.mark.parametrize("num_envs", [None, 3])
 def test_rllib_envs_step_the_mapped_actions(num_envs):
-    from training.learning.rllib import MappedEnvCreator
+    from training.learning.rllib import MappedEnv, ppo_config
 
     amap = ActionMap("cubic", 0.02)
     kwargs = {"scenario": "random"}
-    creator = MappedEnvCreator("CMGSlew-v1", amap)
+    # what RLlib's env runners are given, and call with the env config (+ num_envs)
+    config = ppo_config("CMGSlew-v1", kwargs, action_map=amap)
+    assert config.env is MappedEnv
+    creator = config.env
+    kwargs = dict(config.env_config)
     n = num_envs or 1
     if num_envs is None:
-        mapped, plain = creator(dict(kwargs)), gym.make("CMGSlew-v1", **kwargs)
+        mapped, plain = creator(dict(kwargs)), gym.make("CMGSlew-v1", scenario="random")
     else:
         mapped = creator({**kwargs, "num_envs": n})
         plain = gym.make_vec(
-            "CMGSlew-v1", num_envs=n, vectorization_mode="vector_entry_point", **kwargs
+            "CMGSlew-v1", num_envs=n, vectorization_mode="vector_entry_point", scenario="random"
         )
     obs_m, _ = mapped.reset(seed=3)
     obs_p, _ = plain.reset(seed=3)

@@ -19,7 +19,7 @@ RLlib checkpoint; :class:`RLlibPolicy` acts from a checkpoint's module with SB3'
 ``predict``, so :func:`baselines.evaluation.evaluate` scores it like any other policy.
 
 An action map (:mod:`training.agents.action_map`, ``action_map=``): the env is then
-built by :class:`MappedEnvCreator`, the same native batched env under a Gymnasium
+RLlib's env class :class:`MappedEnv`, the same native batched env under a Gymnasium
 ``VectorActionWrapper`` that maps the module's actions, so RLlib learns in the agent's
 units while the env stays the hardware's; the checkpoint records the map
 (:data:`RECORD_FILE`) and :class:`RLlibPolicy` applies it after its clip.
@@ -90,6 +90,25 @@ class MappedEnvCreator:
         return _MappedVectorEnv(venv, self.action_map)
 
 
+ENV_ID_KEY = "cmg_gym_env_id"
+ACTION_MAP_KEY = "cmg_gym_action_map"
+"""The keys of :class:`MappedEnv`'s env config beside the env kwargs."""
+
+
+class MappedEnv:
+    """RLlib's env "class" for a cmg-gym env with an action map: RLlib accepts an env id
+    string or a class, and calls the class with the env config (plus ``num_envs`` for the
+    batched env), so constructing this builds the env with :class:`MappedEnvCreator` from
+    the config's :data:`ENV_ID_KEY` and :data:`ACTION_MAP_KEY` and returns it. Everything
+    the workers need travels in the env config; nothing is registered."""
+
+    def __new__(cls, env_config: dict[str, Any]) -> Any:  # type: ignore[misc]
+        kwargs = dict(env_config)
+        env_id = kwargs.pop(ENV_ID_KEY)
+        amap = parse_action_map(kwargs.pop(ACTION_MAP_KEY), "rllib: action_map")
+        return MappedEnvCreator(env_id, amap)(kwargs)
+
+
 def ppo_config(
     env_id: str = "CMGSlew-v1",
     env_kwargs: dict[str, Any] | None = None,
@@ -112,10 +131,14 @@ def ppo_config(
     from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
 
     amap = parse_action_map(action_map, "rllib: action_map")
-    env: Any = f"cmg_gym:{env_id}" if amap.is_identity else MappedEnvCreator(env_id, amap)
+    env: Any = f"cmg_gym:{env_id}"
+    env_config = dict(env_kwargs or {})
+    if not amap.is_identity:
+        env = MappedEnv
+        env_config |= {ENV_ID_KEY: env_id, ACTION_MAP_KEY: amap.to_json()}
     return (
         PPOConfig()
-        .environment(env, env_config=dict(env_kwargs or {}))
+        .environment(env, env_config=env_config)
         .env_runners(
             num_env_runners=env_runners,
             num_envs_per_env_runner=envs_per_runner,
