@@ -37,6 +37,14 @@ unstable near 2.8 rad per step on such a mode (measured: NaN from a bound of abo
 finite at 3.4 rad)."""
 
 
+GIMBAL_STEP_RATE = 0.25
+"""Largest (gimbal rate-loop bandwidth, or with a motor torque limit the gimbal nutation
+frequency ``h / sqrt(J_g I_min)``) x RK4 step of the gimbal dynamics: each substep is split
+into as many RK4 steps as that needs (:attr:`SlewConfig.gimbal_split`). At 1 the loop's
+transients broke the momentum balance by 0.4 h over a bang-bang episode at 2 substeps,
+at 0.25 by 1e-3 h (measured, RK4's h^4 in between)."""
+
+
 def _positive(name: str, value: object, allow_zero: bool = False, unit: str = "") -> float:
     v = real_number(value, name)
     if v < 0 or (v == 0 and not allow_zero):
@@ -222,6 +230,37 @@ class SlewConfig:
                 f"{MAX_BODY_TURN_PER_SUBSTEP / hs:.3g} rad/s: use more substeps, a shorter dt, "
                 "a smaller wheel_momentum or a larger inertia"
             )
+
+        a = self.actuator
+        object.__setattr__(self, "gimbal_split", 1)
+        if a is not None and a.gimbal_dynamics:
+            self._check_gimbal_dynamics(a, hs)
+
+    def _check_gimbal_dynamics(self, a: Any, hs: float) -> None:
+        """Refuse a gimbal inertia that leaves the body none of its own across the gimbal
+        axes, and gimbal dynamics too fast for :data:`Integrator.MAX_SUBSTEPS` RK4 steps;
+        set :attr:`gimbal_split`."""
+        i_min = self._min_inertia
+        # I - J_g G G^T must stay positive definite; |G G^T| <= trace = 4 bounds it
+        if 4.0 * a.gimbal_inertia >= i_min:
+            raise ValueError(
+                f"actuator.gimbal_inertia: must be < {i_min / 4:.4g} kg m^2 (a quarter of the "
+                f"smallest principal inertia, gimbals included), got {a.gimbal_inertia!r}"
+            )
+        fastest = a.rate_loop_bandwidth
+        if a.max_gimbal_torque > 0:
+            # a saturated motor leaves the gimbal to the gyroscopic torque: it nutates
+            fastest = max(fastest, self._max_wheel_momentum / math.sqrt(a.gimbal_inertia * i_min))
+        split = max(1, math.ceil(fastest * hs / GIMBAL_STEP_RATE - 1e-9))
+        if split * self.substeps > Integrator.MAX_SUBSTEPS:
+            raise ValueError(
+                f"actuator.gimbal_inertia, rate_loop_bandwidth, max_gimbal_torque: the gimbal "
+                f"dynamics' fastest mode ({fastest:.3g} rad/s: the loop's bandwidth, or with a "
+                f"torque limit the nutation h / sqrt(J_g I_min)) needs {split * self.substeps} "
+                f"RK4 steps per interval, at most {Integrator.MAX_SUBSTEPS}: use a lower "
+                "bandwidth, a larger gimbal_inertia or a shorter dt"
+            )
+        object.__setattr__(self, "gimbal_split", split)
 
     @property
     def _min_inertia(self) -> float:

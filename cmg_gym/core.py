@@ -72,7 +72,8 @@ class SlewBatch:
         if self.task is not None:
             self.task.draw(idx, rngs)
             model = self.task.model(idx)
-        y, obs = K.measure(x, qt, np.zeros(n), model=model)
+        rates = None if self.task is None else self.task.rates(idx)
+        y, obs = K.measure(x, qt, np.zeros(n), model=model, gimbal_rates=rates)
         if self.task is not None:
             y_seen, obs = self.task.sense(y, obs, np.zeros(n, dtype=np.int64), rows=idx)
         else:
@@ -154,8 +155,9 @@ class SlewBatch:
             model=task.model(),
             torque=task.torque(self.x),
             out=self._x_spare,
+            gimbal_rates=task.rates(),
         )
-        task.commit(applied)
+        task.commit(applied, y=y)
         y_seen, obs = task.sense(y, obs, steps)
         if cfg.version == 1:
             obs, out, self.previous_action = transition.v1_step(

@@ -37,7 +37,16 @@ import numpy as np
 from numba import njit, prange
 
 from cmg_gym.layout import (
+    AXES_SIZE,
+    CMG_H,
     ERR_Q,
+    GIM_AXES,
+    GIM_BANDWIDTH,
+    GIM_EFF_INV,
+    GIM_INERTIA,
+    GIM_MAX_TORQUE,
+    GIM_SIZE,
+    GIM_SPLIT,
     MEASURE,
     OBS,
     OBS_SIZE,
@@ -73,6 +82,13 @@ Threads start to pay near 128 envs on 2 cores; below 256 the gain is not worth t
 
 LANES = 4
 """Envs per SIMD group (4 float64 = one 256-bit register)."""
+
+NO_AXES = np.zeros((0, AXES_SIZE))
+"""A model's axes rows meaning none: the pyramid of Eq. (3) (read-only)."""
+NO_AXES.setflags(write=False)
+NO_GIMBAL = np.zeros((0, GIM_SIZE))
+"""A model's gimbal rows meaning none: the gimbal rates are held (read-only)."""
+NO_GIMBAL.setflags(write=False)
 
 BLOCK = 64
 """Envs per parallel task (a multiple of ``LANES``); its scratch stays in L1/L2."""
@@ -211,6 +227,123 @@ def _rotate(s, c, sp, cp):
     )  # fmt: skip
 
 
+@njit(inline="always", cache=True, error_model="numpy")
+def _axis_terms(A, i, s, c):
+    """CMG i's unit momentum ``gs = ks_i sin + kc_i cos`` and its derivative
+    ``gt = ks_i cos - kc_i sin`` from the (tilted) axes ``A`` (:data:`cmg_gym.layout.AXES_KS`,
+    :data:`~cmg_gym.layout.AXES_KC` as a 24-tuple): CMG i's column of Eq. (3) and of C / h."""
+    ks0, ks1, ks2 = A[i], A[4 + i], A[8 + i]
+    kc0, kc1, kc2 = A[12 + i], A[16 + i], A[20 + i]
+    return (ks0 * s + kc0 * c, ks1 * s + kc1 * c, ks2 * s + kc2 * c,
+            ks0 * c - kc0 * s, ks1 * c - kc1 * s, ks2 * c - kc2 * s)  # fmt: skip
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _cmg_terms_axes(s, c, r, h, A):
+    """:func:`_cmg_terms` for a cluster of arbitrary axes ``A`` (the misaligned pyramid)."""
+    u0, u1 = _axis_terms(A, 0, s[0], c[0]), _axis_terms(A, 1, s[1], c[1])
+    u2, u3 = _axis_terms(A, 2, s[2], c[2]), _axis_terms(A, 3, s[3], c[3])
+    hx = h * (((u0[0] + u1[0]) + u2[0]) + u3[0])
+    hy = h * (((u0[1] + u1[1]) + u2[1]) + u3[1])
+    hz = h * (((u0[2] + u1[2]) + u2[2]) + u3[2])
+    tx = h * (((u0[3] * r[0] + u1[3] * r[1]) + u2[3] * r[2]) + u3[3] * r[3])
+    ty = h * (((u0[4] * r[0] + u1[4] * r[1]) + u2[4] * r[2]) + u3[4] * r[3])
+    tz = h * (((u0[5] * r[0] + u1[5] * r[1]) + u2[5] * r[2]) + u3[5] * r[3])
+    return hx, hy, hz, tx, ty, tz
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _motor(ut, w1, w2, w3, h, jk, r, v, u_max):
+    """Gimbal i's net torque about its axis, motor plus gyroscopic load ``h gt . omega``.
+
+    The motor runs a rate loop: it asks for ``J k (r - v)`` (bandwidth k, command r,
+    actual rate v) plus the load, so that unsaturated the rate follows
+    ``v_dot = k (r - v)`` in the body; the motor's share is clipped to ``+-u_max``."""
+    load = h * ((ut[3] * w1 + ut[4] * w2) + ut[5] * w3)
+    return min(max(jk * (r - v) - load, -u_max), u_max) + load
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _derivative_gimbal(q0, q1, q2, q3, w1, w2, w3, d, v, s0, c0, r, h, A, G, J, Jeff, gp, e):
+    """The derivatives of ``(q, omega, d, v)`` with the gimbals' own dynamics: ``d`` the
+    gimbal angles less those at the interval's start (whose sin/cos are ``s0``, ``c0``), ``v``
+    the gimbal rates, ``r`` the commanded rates, ``gp = (J_g, J_g k, u_max)``.
+
+    Total momentum in body axes ``L = I omega + h sum gs_i + J_g G v`` (Basilisk's
+    balanced-wheel VSCMG, equal gimbal-frame inertias across the gimbal axis, which keeps
+    the cluster's inertia constant, inside ``I``); ``dL/dt + omega x L = e`` with
+    ``J_g (gg_i . omega_dot + v_dot_i) = F_i`` (motor plus gyroscopic load, :func:`_motor`)
+    gives ``(I - J_g G G^T) omega_dot = -omega x L - C v - G F + e`` (Eq. 14 with the gimbal
+    momentum) and ``v_dot_i = F_i / J_g - gg_i . omega_dot``."""
+    jg, jk, u_max = gp
+    p0, k0 = sincos(d[0])
+    p1, k1 = sincos(d[1])
+    p2, k2 = sincos(d[2])
+    p3, k3 = sincos(d[3])
+    s, c = _rotate(s0, c0, (p0, p1, p2, p3), (k0, k1, k2, k3))
+    u0, u1 = _axis_terms(A, 0, s[0], c[0]), _axis_terms(A, 1, s[1], c[1])
+    u2, u3 = _axis_terms(A, 2, s[2], c[2]), _axis_terms(A, 3, s[3], c[3])
+    # CMG momentum with the gimbals' own, and C v (Eq. 3 and 4 with the tilted axes)
+    hx = h * (((u0[0] + u1[0]) + u2[0]) + u3[0]) + jg * (
+        ((G[0] * v[0] + G[1] * v[1]) + G[2] * v[2]) + G[3] * v[3])  # fmt: skip
+    hy = h * (((u0[1] + u1[1]) + u2[1]) + u3[1]) + jg * (
+        ((G[4] * v[0] + G[5] * v[1]) + G[6] * v[2]) + G[7] * v[3])  # fmt: skip
+    hz = h * (((u0[2] + u1[2]) + u2[2]) + u3[2]) + jg * (
+        ((G[8] * v[0] + G[9] * v[1]) + G[10] * v[2]) + G[11] * v[3])  # fmt: skip
+    tx = h * (((u0[3] * v[0] + u1[3] * v[1]) + u2[3] * v[2]) + u3[3] * v[3])
+    ty = h * (((u0[4] * v[0] + u1[4] * v[1]) + u2[4] * v[2]) + u3[4] * v[3])
+    tz = h * (((u0[5] * v[0] + u1[5] * v[1]) + u2[5] * v[2]) + u3[5] * v[3])
+    f0 = _motor(u0, w1, w2, w3, h, jk, r[0], v[0], u_max)
+    f1 = _motor(u1, w1, w2, w3, h, jk, r[1], v[1], u_max)
+    f2 = _motor(u2, w1, w2, w3, h, jk, r[2], v[2], u_max)
+    f3 = _motor(u3, w1, w2, w3, h, jk, r[3], v[3], u_max)
+    lx, ly, lz = _body_momentum(w1, w2, w3, hx, hy, hz, J)
+    bx = -(w2 * lz - w3 * ly) - tx - (((G[0] * f0 + G[1] * f1) + G[2] * f2) + G[3] * f3) + e[0]
+    by = -(w3 * lx - w1 * lz) - ty - (((G[4] * f0 + G[5] * f1) + G[6] * f2) + G[7] * f3) + e[1]
+    bz = -(w1 * ly - w2 * lx) - tz - (((G[8] * f0 + G[9] * f1) + G[10] * f2) + G[11] * f3) + e[2]
+    dw1 = Jeff[0] * bx + Jeff[1] * by + Jeff[2] * bz
+    dw2 = Jeff[3] * bx + Jeff[4] * by + Jeff[5] * bz
+    dw3 = Jeff[6] * bx + Jeff[7] * by + Jeff[8] * bz
+    inv_j = 1.0 / jg
+    a0 = f0 * inv_j - (G[0] * dw1 + G[4] * dw2 + G[8] * dw3)
+    a1 = f1 * inv_j - (G[1] * dw1 + G[5] * dw2 + G[9] * dw3)
+    a2 = f2 * inv_j - (G[2] * dw1 + G[6] * dw2 + G[10] * dw3)
+    a3 = f3 * inv_j - (G[3] * dw1 + G[7] * dw2 + G[11] * dw3)
+    # Eq. (12)
+    dq0 = 0.5 * (-q1 * w1 - q2 * w2 - q3 * w3)
+    dq1 = 0.5 * (q0 * w1 - q3 * w2 + q2 * w3)
+    dq2 = 0.5 * (q3 * w1 + q0 * w2 - q1 * w3)
+    dq3 = 0.5 * (-q2 * w1 + q1 * w2 + q0 * w3)
+    return (dq0, dq1, dq2, dq3), (dw1, dw2, dw3), v, (a0, a1, a2, a3)
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _axpy4(x, a, y):
+    return (x[0] + a * y[0], x[1] + a * y[1], x[2] + a * y[2], x[3] + a * y[3])
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _axpy3(x, a, y):
+    return (x[0] + a * y[0], x[1] + a * y[1], x[2] + a * y[2])
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _rk4_3(x, k6, a, b, c, d):
+    """``x + k6 (a + 2 b + 2 c + d)`` for 3-tuples (one RK4 update)."""
+    return (x[0] + k6 * (a[0] + 2.0 * b[0] + 2.0 * c[0] + d[0]),
+            x[1] + k6 * (a[1] + 2.0 * b[1] + 2.0 * c[1] + d[1]),
+            x[2] + k6 * (a[2] + 2.0 * b[2] + 2.0 * c[2] + d[2]))  # fmt: skip
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _rk4_4(x, k6, a, b, c, d):
+    """``x + k6 (a + 2 b + 2 c + d)`` for 4-tuples."""
+    return (x[0] + k6 * (a[0] + 2.0 * b[0] + 2.0 * c[0] + d[0]),
+            x[1] + k6 * (a[1] + 2.0 * b[1] + 2.0 * c[1] + d[1]),
+            x[2] + k6 * (a[2] + 2.0 * b[2] + 2.0 * c[2] + d[2]),
+            x[3] + k6 * (a[3] + 2.0 * b[3] + 2.0 * c[3] + d[3]))  # fmt: skip
+
+
 # Rows of the scratch array W[group, row, lane]: inputs, then what the kernel computes.
 # Rows 0:11 are x's columns (q, omega, sigma), then the actions and the target quaternion.
 _W_SIGMA, _W_ACTION, _W_TARGET = SIGMA.start, STATE_SIZE, STATE_SIZE + 4
@@ -220,7 +353,17 @@ _W_J, _W_JINV = _W_PHYS + PHYS_J.start, _W_PHYS + PHYS_JINV.start
 _W_H, _W_CD, _W_SD = _W_PHYS + PHYS_H, _W_PHYS + PHYS_COS_DELTA, _W_PHYS + PHYS_SIN_DELTA
 _W_TORQUE = _W_PHYS + PHYS_SIZE  # external torque (3 rows)
 _W_OUT = _W_TORQUE + 3  # ERR_Q .. REWARD of ``y`` (21 rows), in y's order
-_W_ROWS = _W_OUT + OUT_SIZE - ERR_Q.start
+_W_AXES = _W_OUT + OUT_SIZE - ERR_Q.start  # the CMG axes (AXES_SIZE rows)
+_W_GIM = _W_AXES + AXES_SIZE  # the gimbal dynamics' row (GIM_SIZE rows)
+_W_GIM_INERTIA, _W_GIM_BANDWIDTH = _W_GIM + GIM_INERTIA, _W_GIM + GIM_BANDWIDTH
+_W_GIM_MAX_TORQUE = _W_GIM + GIM_MAX_TORQUE
+_W_GIM_EFF_INV, _W_GIM_AXES = _W_GIM + GIM_EFF_INV.start, _W_GIM + GIM_AXES.start
+# with gimbal dynamics: the gimbal rates (state), the angles less those at the interval's
+# start, and that start's sin/cos
+_W_GRATE = _W_GIM + GIM_SIZE
+_W_DELTA = _W_GRATE + 4
+_W_SIN0, _W_COS0 = _W_DELTA + 4, _W_DELTA + 8
+_W_ROWS = _W_COS0 + 4
 # Observation columns, from the layout (numba reads module-level ints as constants).
 _O_ERR_Q, _O_OMEGA = OBS.error_quaternion.start, OBS.omega.start
 _O_SIN, _O_COS = OBS.sin_sigma.start, OBS.cos_sigma.start
@@ -269,62 +412,216 @@ def _prepare_fixup(W, g, hh):
 
 
 @njit(inline="always", cache=True, error_model="numpy")
-def _substep(W, g, hs):
-    """One RK4 substep for the lanes of group ``g``, in place (a vectorized loop)."""
+def _lane_tuple4(W, g, row, j):
+    return W[g, row, j], W[g, row + 1, j], W[g, row + 2, j], W[g, row + 3, j]
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _lane_tuple12(W, g, row, j):
+    return (
+        W[g, row, j], W[g, row + 1, j], W[g, row + 2, j], W[g, row + 3, j],
+        W[g, row + 4, j], W[g, row + 5, j], W[g, row + 6, j], W[g, row + 7, j],
+        W[g, row + 8, j], W[g, row + 9, j], W[g, row + 10, j], W[g, row + 11, j],
+    )  # fmt: skip
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _lane_axes(W, g, j):
+    """The 24 CMG-axis entries of lane ``j`` (:data:`cmg_gym.layout.AXES_KS`, ``AXES_KC``)."""
+    return _lane_tuple12(W, g, _W_AXES, j) + _lane_tuple12(W, g, _W_AXES + 12, j)
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _substep(W, g, hs, misaligned):
+    """One RK4 substep for the lanes of group ``g``, in place (a vectorized loop), with the
+    gimbal rates held; ``misaligned``: the CMG terms from the axes rows (tilted CMGs), else
+    from the pyramid's cos/sin delta (a branch per group, outside the vectorized loop)."""
+    if misaligned:
+        for j in range(LANES):
+            _substep_lane(W, g, j, hs, True)
+    else:
+        for j in range(LANES):
+            _substep_lane(W, g, j, hs, False)
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _substep_lane(W, g, j, hs, misaligned):
     hh = 0.5 * hs
     k6 = hs / 6.0
-    for j in range(LANES):
-        J, Jinv = _lane_tuple9(W, g, _W_J, j), _lane_tuple9(W, g, _W_JINV, j)
-        h, cd, sd = W[g, _W_H, j], W[g, _W_CD, j], W[g, _W_SD, j]
-        e = (W[g, _W_TORQUE, j], W[g, _W_TORQUE + 1, j], W[g, _W_TORQUE + 2, j])
-        q0, q1, q2, q3 = W[g, 0, j], W[g, 1, j], W[g, 2, j], W[g, 3, j]
-        w1, w2, w3 = W[g, 4, j], W[g, 5, j], W[g, 6, j]
-        s = (W[g, _W_SIN, j], W[g, _W_SIN + 1, j], W[g, _W_SIN + 2, j], W[g, _W_SIN + 3, j])
-        c = (W[g, _W_COS, j], W[g, _W_COS + 1, j], W[g, _W_COS + 2, j], W[g, _W_COS + 3, j])
-        r = (W[g, _W_RATE, j], W[g, _W_RATE + 1, j], W[g, _W_RATE + 2, j], W[g, _W_RATE + 3, j])
-        sp = (
-            W[g, _W_SIN_PHI, j], W[g, _W_SIN_PHI + 1, j],
-            W[g, _W_SIN_PHI + 2, j], W[g, _W_SIN_PHI + 3, j],
-        )  # fmt: skip
-        cp = (
-            W[g, _W_COS_PHI, j], W[g, _W_COS_PHI + 1, j],
-            W[g, _W_COS_PHI + 2, j], W[g, _W_COS_PHI + 3, j],
-        )  # fmt: skip
-        # The two mid-point stages share their gimbal terms (the angles are exact).
-        sm, cm = _rotate(s, c, sp, cp)
-        sf, cf = _rotate(sm, cm, sp, cp)
+    J, Jinv = _lane_tuple9(W, g, _W_J, j), _lane_tuple9(W, g, _W_JINV, j)
+    h, cd, sd = W[g, _W_H, j], W[g, _W_CD, j], W[g, _W_SD, j]
+    e = (W[g, _W_TORQUE, j], W[g, _W_TORQUE + 1, j], W[g, _W_TORQUE + 2, j])
+    q0, q1, q2, q3 = W[g, 0, j], W[g, 1, j], W[g, 2, j], W[g, 3, j]
+    w1, w2, w3 = W[g, 4, j], W[g, 5, j], W[g, 6, j]
+    s, c = _lane_tuple4(W, g, _W_SIN, j), _lane_tuple4(W, g, _W_COS, j)
+    r = _lane_tuple4(W, g, _W_RATE, j)
+    sp, cp = _lane_tuple4(W, g, _W_SIN_PHI, j), _lane_tuple4(W, g, _W_COS_PHI, j)
+    # The two mid-point stages share their gimbal terms (the angles are exact).
+    sm, cm = _rotate(s, c, sp, cp)
+    sf, cf = _rotate(sm, cm, sp, cp)
+    if misaligned:
+        A = _lane_axes(W, g, j)
+        g0 = _cmg_terms_axes(s, c, r, h, A)
+        gm = _cmg_terms_axes(sm, cm, r, h, A)
+        gf = _cmg_terms_axes(sf, cf, r, h, A)
+    else:
         g0 = _cmg_terms(s, c, r, h, cd, sd)
         gm = _cmg_terms(sm, cm, r, h, cd, sd)
         gf = _cmg_terms(sf, cf, r, h, cd, sd)
-        a0, a1, a2, a3, a4, a5, a6 = _derivative(q0, q1, q2, q3, w1, w2, w3, g0, J, Jinv, e)
-        b0, b1, b2, b3, b4, b5, b6 = _derivative(
-            q0 + hh * a0, q1 + hh * a1, q2 + hh * a2, q3 + hh * a3,
-            w1 + hh * a4, w2 + hh * a5, w3 + hh * a6, gm, J, Jinv, e,
-        )  # fmt: skip
-        c0, c1, c2, c3, c4, c5, c6 = _derivative(
-            q0 + hh * b0, q1 + hh * b1, q2 + hh * b2, q3 + hh * b3,
-            w1 + hh * b4, w2 + hh * b5, w3 + hh * b6, gm, J, Jinv, e,
-        )  # fmt: skip
-        d0, d1, d2, d3, d4, d5, d6 = _derivative(
-            q0 + hs * c0, q1 + hs * c1, q2 + hs * c2, q3 + hs * c3,
-            w1 + hs * c4, w2 + hs * c5, w3 + hs * c6, gf, J, Jinv, e,
-        )  # fmt: skip
-        q0 += k6 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
-        q1 += k6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
-        q2 += k6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
-        q3 += k6 * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
-        # one division, four products (written out: without fast-math LLVM keeps 4 divisions)
-        inv_norm = 1.0 / math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
-        W[g, 0, j] = q0 * inv_norm
-        W[g, 1, j] = q1 * inv_norm
-        W[g, 2, j] = q2 * inv_norm
-        W[g, 3, j] = q3 * inv_norm
-        W[g, 4, j] = w1 + k6 * (a4 + 2.0 * b4 + 2.0 * c4 + d4)
-        W[g, 5, j] = w2 + k6 * (a5 + 2.0 * b5 + 2.0 * c5 + d5)
-        W[g, 6, j] = w3 + k6 * (a6 + 2.0 * b6 + 2.0 * c6 + d6)
+    a0, a1, a2, a3, a4, a5, a6 = _derivative(q0, q1, q2, q3, w1, w2, w3, g0, J, Jinv, e)
+    b0, b1, b2, b3, b4, b5, b6 = _derivative(
+        q0 + hh * a0, q1 + hh * a1, q2 + hh * a2, q3 + hh * a3,
+        w1 + hh * a4, w2 + hh * a5, w3 + hh * a6, gm, J, Jinv, e,
+    )  # fmt: skip
+    c0, c1, c2, c3, c4, c5, c6 = _derivative(
+        q0 + hh * b0, q1 + hh * b1, q2 + hh * b2, q3 + hh * b3,
+        w1 + hh * b4, w2 + hh * b5, w3 + hh * b6, gm, J, Jinv, e,
+    )  # fmt: skip
+    d0, d1, d2, d3, d4, d5, d6 = _derivative(
+        q0 + hs * c0, q1 + hs * c1, q2 + hs * c2, q3 + hs * c3,
+        w1 + hs * c4, w2 + hs * c5, w3 + hs * c6, gf, J, Jinv, e,
+    )  # fmt: skip
+    q0 += k6 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
+    q1 += k6 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
+    q2 += k6 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
+    q3 += k6 * (a3 + 2.0 * b3 + 2.0 * c3 + d3)
+    # one division, four products (written out: without fast-math LLVM keeps 4 divisions)
+    inv_norm = 1.0 / math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    W[g, 0, j] = q0 * inv_norm
+    W[g, 1, j] = q1 * inv_norm
+    W[g, 2, j] = q2 * inv_norm
+    W[g, 3, j] = q3 * inv_norm
+    W[g, 4, j] = w1 + k6 * (a4 + 2.0 * b4 + 2.0 * c4 + d4)
+    W[g, 5, j] = w2 + k6 * (a5 + 2.0 * b5 + 2.0 * c5 + d5)
+    W[g, 6, j] = w3 + k6 * (a6 + 2.0 * b6 + 2.0 * c6 + d6)
+    for k in range(4):
+        W[g, _W_SIN + k, j] = sf[k]
+        W[g, _W_COS + k, j] = cf[k]
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _start_gimbal(W, g):
+    """With gimbal dynamics: keep the interval's starting sin/cos, angles offset 0."""
+    for j in range(LANES):
         for k in range(4):
-            W[g, _W_SIN + k, j] = sf[k]
-            W[g, _W_COS + k, j] = cf[k]
+            W[g, _W_SIN0 + k, j] = W[g, _W_SIN + k, j]
+            W[g, _W_COS0 + k, j] = W[g, _W_COS + k, j]
+            W[g, _W_DELTA + k, j] = 0.0
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _substep_gimbal(W, g, hs):
+    """One RK4 substep of ``(q, omega, sigma, sigma_dot)`` with the gimbals' inertia and
+    motors (:func:`_derivative_gimbal`), for the lanes of group ``g`` (a vectorized loop).
+    The angles are integrated as offsets from the interval's start, whose sin/cos are
+    turned by each stage's offset (kept small, so :func:`sincos` needs no fixup)."""
+    hh = 0.5 * hs
+    k6 = hs / 6.0
+    for j in range(LANES):
+        J, Jeff = _lane_tuple9(W, g, _W_J, j), _lane_tuple9(W, g, _W_GIM_EFF_INV, j)
+        G = _lane_tuple12(W, g, _W_GIM_AXES, j)
+        A = _lane_axes(W, g, j)
+        jg = W[g, _W_GIM_INERTIA, j]
+        gp = (jg, jg * W[g, _W_GIM_BANDWIDTH, j], W[g, _W_GIM_MAX_TORQUE, j])
+        h = W[g, _W_H, j]
+        e = (W[g, _W_TORQUE, j], W[g, _W_TORQUE + 1, j], W[g, _W_TORQUE + 2, j])
+        q = _lane_tuple4(W, g, 0, j)
+        w = (W[g, 4, j], W[g, 5, j], W[g, 6, j])
+        d, v = _lane_tuple4(W, g, _W_DELTA, j), _lane_tuple4(W, g, _W_GRATE, j)
+        s0, c0 = _lane_tuple4(W, g, _W_SIN0, j), _lane_tuple4(W, g, _W_COS0, j)
+        r = _lane_tuple4(W, g, _W_RATE, j)
+        aq, aw, ad, av = _derivative_gimbal(
+            q[0], q[1], q[2], q[3], w[0], w[1], w[2], d, v, s0, c0, r, h, A, G, J, Jeff, gp, e
+        )
+        q1, w1 = _axpy4(q, hh, aq), _axpy3(w, hh, aw)
+        bq, bw, bd, bv = _derivative_gimbal(
+            q1[0], q1[1], q1[2], q1[3], w1[0], w1[1], w1[2], _axpy4(d, hh, ad),
+            _axpy4(v, hh, av), s0, c0, r, h, A, G, J, Jeff, gp, e,
+        )  # fmt: skip
+        q2, w2 = _axpy4(q, hh, bq), _axpy3(w, hh, bw)
+        cq, cw, cd, cv = _derivative_gimbal(
+            q2[0], q2[1], q2[2], q2[3], w2[0], w2[1], w2[2], _axpy4(d, hh, bd),
+            _axpy4(v, hh, bv), s0, c0, r, h, A, G, J, Jeff, gp, e,
+        )  # fmt: skip
+        q3, w3 = _axpy4(q, hs, cq), _axpy3(w, hs, cw)
+        dq, dw, dd, dv = _derivative_gimbal(
+            q3[0], q3[1], q3[2], q3[3], w3[0], w3[1], w3[2], _axpy4(d, hs, cd),
+            _axpy4(v, hs, cv), s0, c0, r, h, A, G, J, Jeff, gp, e,
+        )  # fmt: skip
+        qn = _rk4_4(q, k6, aq, bq, cq, dq)
+        wn = _rk4_3(w, k6, aw, bw, cw, dw)
+        dn = _rk4_4(d, k6, ad, bd, cd, dd)
+        vn = _rk4_4(v, k6, av, bv, cv, dv)
+        inv_norm = 1.0 / math.sqrt(qn[0] * qn[0] + qn[1] * qn[1] + qn[2] * qn[2] + qn[3] * qn[3])
+        for k in range(4):
+            W[g, k, j] = qn[k] * inv_norm
+            W[g, _W_DELTA + k, j] = dn[k]
+            W[g, _W_GRATE + k, j] = vn[k]
+        for k in range(3):
+            W[g, 4 + k, j] = wn[k]
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _finish_gimbal(W, g):
+    """With gimbal dynamics: the sin/cos of the interval's end angles, and its end rates
+    as the step's rates (what ``y`` reports)."""
+    for j in range(LANES):
+        for k in range(4):
+            sp, cp = sincos(W[g, _W_DELTA + k, j])
+            s0, c0 = W[g, _W_SIN0 + k, j], W[g, _W_COS0 + k, j]
+            W[g, _W_SIN + k, j] = s0 * cp + c0 * sp
+            W[g, _W_COS + k, j] = c0 * cp - s0 * sp
+            W[g, _W_RATE + k, j] = W[g, _W_GRATE + k, j]
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _to_inertial(q0, q1, q2, q3, lx, ly, lz):
+    """``R^T l`` with ``R = dcm(q)``: body components to inertial ones (Eq. 2)."""
+    hix = (
+        (q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3) * lx
+        + 2 * (q1 * q2 - q0 * q3) * ly
+        + 2 * (q1 * q3 + q0 * q2) * lz
+    )
+    hiy = (
+        2 * (q1 * q2 + q0 * q3) * lx
+        + (q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3) * ly
+        + 2 * (q2 * q3 - q0 * q1) * lz
+    )
+    hiz = (
+        2 * (q1 * q3 - q0 * q2) * lx
+        + 2 * (q2 * q3 + q0 * q1) * ly
+        + (q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3) * lz
+    )
+    return hix, hiy, hiz
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _derived_momentum(W, g, inertial):
+    """The CMG and total momentum of the true cluster, over :func:`_derived`'s pyramid ones:
+    the tilted axes' ``h sum gs_i``, and with gimbal dynamics the gimbals' own ``J_g G v``.
+    (The singularity measure stays the pyramid's: it is what the observation and the
+    controllers see.)"""
+    o = _W_OUT - ERR_Q.start
+    for j in range(LANES):
+        J = _lane_tuple9(W, g, _W_J, j)
+        A = _lane_axes(W, g, j)
+        h = W[g, _W_H, j]
+        s, c = _lane_tuple4(W, g, _W_SIN, j), _lane_tuple4(W, g, _W_COS, j)
+        zero = (0.0, 0.0, 0.0, 0.0)
+        hx, hy, hz, _, _, _ = _cmg_terms_axes(s, c, zero, h, A)
+        if inertial:
+            G = _lane_tuple12(W, g, _W_GIM_AXES, j)
+            jg = W[g, _W_GIM_INERTIA, j]
+            v = _lane_tuple4(W, g, _W_GRATE, j)
+            hx += jg * (((G[0] * v[0] + G[1] * v[1]) + G[2] * v[2]) + G[3] * v[3])
+            hy += jg * (((G[4] * v[0] + G[5] * v[1]) + G[6] * v[2]) + G[7] * v[3])
+            hz += jg * (((G[8] * v[0] + G[9] * v[1]) + G[10] * v[2]) + G[11] * v[3])
+        w1, w2, w3 = W[g, 4, j], W[g, 5, j], W[g, 6, j]
+        lx, ly, lz = _body_momentum(w1, w2, w3, hx, hy, hz, J)
+        hix, hiy, hiz = _to_inertial(W[g, 0, j], W[g, 1, j], W[g, 2, j], W[g, 3, j], lx, ly, lz)
+        out = (hx, hy, hz, hix, hiy, hiz)
+        for k in range(6):
+            W[g, o + CMG_H.start + k, j] = out[k]
 
 
 @njit(inline="always", cache=True, error_model="numpy")
@@ -371,22 +668,7 @@ def _derived(W, g, p):
         # 2 atan2(|v|, s) stays accurate near zero error, where acos loses digits
         angle = 2.0 * atan2_nonneg(math.sqrt(e1 * e1 + e2 * e2 + e3 * e3), e0)
         lx, ly, lz = _body_momentum(w1, w2, w3, hx, hy, hz, J)
-        # R^T l with R = dcm(q), Eq. (2)
-        hix = (
-            (q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3) * lx
-            + 2 * (q1 * q2 - q0 * q3) * ly
-            + 2 * (q1 * q3 + q0 * q2) * lz
-        )
-        hiy = (
-            2 * (q1 * q2 + q0 * q3) * lx
-            + (q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3) * ly
-            + 2 * (q2 * q3 - q0 * q1) * lz
-        )
-        hiz = (
-            2 * (q1 * q3 - q0 * q2) * lx
-            + 2 * (q2 * q3 + q0 * q1) * ly
-            + (q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3) * lz
-        )
+        hix, hiy, hiz = _to_inertial(q0, q1, q2, q3, lx, ly, lz)
         a = (
             W[g, _W_ACTION, j], W[g, _W_ACTION + 1, j],
             W[g, _W_ACTION + 2, j], W[g, _W_ACTION + 3, j],
@@ -409,15 +691,24 @@ def _derived(W, g, p):
 
 
 @njit(cache=True, error_model="numpy")
-def step_block(lo, hi, x, actions, q_target, time, torque, substeps, phys, p, x_out, y, obs):
+def step_block(lo, hi, x, actions, q_target, time, torque, substeps, phys, p, axes, gim, grate,
+               x_out, y, obs):  # fmt: skip
     """Envs ``lo:hi`` of :func:`step`: copy in, compute in SIMD groups, copy out.
     Returns the number of non-finite action entries seen (counting padded lanes).
-    Compiled callers that add to the step (:mod:`cmg_gym.kernel_v1`) call it per block."""
+    Compiled callers that add to the step (:mod:`cmg_gym.kernel_v1`) call it per block.
+
+    ``axes`` ``(0 | 1 | N, AXES_SIZE)``: none (the pyramid), or the CMG axes; ``gim``
+    ``(0 | 1 | N, GIM_SIZE)``: none (rates held, the paper's model), or the gimbal
+    dynamics (which need ``axes``), with ``grate`` ``(N, 4)`` the gimbal rates at the
+    interval's start."""
     ngroups = (hi - lo + LANES - 1) // LANES
     W = np.empty((ngroups, _W_ROWS, LANES))
     dt = p[P_DT]
     hs = dt / max(substeps, 1)
     shared_phys, shared_torque = phys.shape[0] == 1, torque.shape[0] == 1
+    has_axes, inertial = axes.shape[0] > 0, gim.shape[0] > 0
+    shared_axes, shared_gim = axes.shape[0] == 1, gim.shape[0] == 1
+    split = int(gim[0, GIM_SPLIT]) if inertial else 1
     big_rate = 0.5 * hs * p[P_MAX_RATE] > _SINCOS_LIMIT
     nonfinite = 0
     for g in range(ngroups):
@@ -438,12 +729,30 @@ def step_block(lo, hi, x, actions, q_target, time, torque, substeps, phys, p, x_
             it = 0 if shared_torque else i
             for k in range(3):
                 W[g, _W_TORQUE + k, j] = torque[it, k]
+            if has_axes:
+                ia = 0 if shared_axes else i
+                for k in range(AXES_SIZE):
+                    W[g, _W_AXES + k, j] = axes[ia, k]
+            if inertial:
+                ig = 0 if shared_gim else i
+                for k in range(GIM_SIZE):
+                    W[g, _W_GIM + k, j] = gim[ig, k]
+                for k in range(4):
+                    W[g, _W_GRATE + k, j] = grate[i, k]
         _prepare(W, g, 0.5 * hs, p[P_MAX_RATE])
         if large:
             _prepare_fixup(W, g, 0.5 * hs)
-        for _ in range(substeps):
-            _substep(W, g, hs)
+        if inertial:
+            _start_gimbal(W, g)
+            for _ in range(substeps * split):
+                _substep_gimbal(W, g, hs / split)
+            _finish_gimbal(W, g)
+        else:
+            for _ in range(substeps):
+                _substep(W, g, hs, has_axes)
         _derived(W, g, p)
+        if has_axes:
+            _derived_momentum(W, g, inertial)
     # Copy out (scalar).
     bound, horizon = p[P_OMEGA_BOUND], p[P_HORIZON]
     o = _W_OUT - ERR_Q.start
@@ -453,7 +762,10 @@ def step_block(lo, hi, x, actions, q_target, time, torque, substeps, phys, p, x_
             y[i, k] = x_out[i, k] = W[g, k, j]
         for k in range(4):
             s0 = x[i, SIGMA.start + k]
-            sigma = s0 + W[g, _W_RATE + k, j] * dt if substeps > 0 else s0
+            if inertial:
+                sigma = s0 + W[g, _W_DELTA + k, j]
+            else:
+                sigma = s0 + W[g, _W_RATE + k, j] * dt if substeps > 0 else s0
             y[i, SIGMA.start + k] = x_out[i, SIGMA.start + k] = sigma
         for k in range(ERR_Q.start, OUT_SIZE):
             y[i, k] = W[g, o + k, j]
@@ -470,7 +782,8 @@ def step_block(lo, hi, x, actions, q_target, time, torque, substeps, phys, p, x_
     return nonfinite
 
 
-def _step_impl(x, actions, q_target, time, torque, substeps, phys, p, x_out, y, obs):
+def _step_impl(x, actions, q_target, time, torque, substeps, phys, p, axes, gim, grate, x_out,
+               y, obs):  # fmt: skip
     # Outputs are arguments: arrays allocated by numpy cost less to hand back than
     # arrays allocated here (~0.4 us each to box), which matters at batch size 1.
     n = x.shape[0]
@@ -479,9 +792,8 @@ def _step_impl(x, actions, q_target, time, torque, substeps, phys, p, x_out, y, 
     for b in prange(nblocks):
         lo = b * BLOCK
         hi = min(n, lo + BLOCK)
-        nonfinite += step_block(
-            lo, hi, x, actions, q_target, time, torque, substeps, phys, p, x_out, y, obs
-        )
+        nonfinite += step_block(lo, hi, x, actions, q_target, time, torque, substeps, phys, p,
+                                axes, gim, grate, x_out, y, obs)  # fmt: skip
     return nonfinite
 
 
@@ -583,27 +895,47 @@ class KernelModel:
     """What :func:`step` needs beyond the states: the RK4 ``substeps``, the shared
     parameter vector ``params`` ``(PARAM_SIZE,)`` and the physical rows ``phys``
     ``(M, PHYS_SIZE)``, one shared row (``M = 1``) or one per env (``M = N``); see
-    :mod:`cmg_gym.layout`. Built by :attr:`cmg_gym.config.SlewConfig.kernel_model`;
-    arrays are read-only."""
+    :mod:`cmg_gym.layout`. Optional, for the task features of :mod:`cmg_gym.tasks`:
+    ``axes`` ``(M, AXES_SIZE)``, the CMG axes of a misaligned cluster (no rows: the
+    pyramid of Eq. 3), and ``gimbal`` ``(M, GIM_SIZE)``, the gimbal inertia and motor
+    (no rows: the gimbal rates are held, the paper's model; rows need ``axes`` rows).
+    Built by :attr:`cmg_gym.config.SlewConfig.kernel_model`; arrays are read-only."""
 
-    __slots__ = ("substeps", "params", "phys")
+    __slots__ = ("substeps", "params", "phys", "axes", "gimbal")
 
-    def __init__(self, substeps: int, params: np.ndarray, phys: np.ndarray) -> None:
+    def __init__(
+        self,
+        substeps: int,
+        params: np.ndarray,
+        phys: np.ndarray,
+        axes: np.ndarray | None = None,
+        gimbal: np.ndarray | None = None,
+    ) -> None:
         if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)):
             raise ValueError(f"substeps: must be an integer >= 1, got {substeps!r}")
         if substeps < 1:
             raise ValueError(f"substeps: must be >= 1, got {substeps}")
         params = np.ascontiguousarray(params, dtype=np.float64)
         phys = np.ascontiguousarray(phys, dtype=np.float64)
+        axes = NO_AXES if axes is None else np.ascontiguousarray(axes, dtype=np.float64)
+        gimbal = NO_GIMBAL if gimbal is None else np.ascontiguousarray(gimbal, dtype=np.float64)
         if params.shape != (PARAM_SIZE,):
             raise ValueError(f"kernel params: expected shape ({PARAM_SIZE},), got {params.shape}")
         if phys.ndim != 2 or phys.shape[1] != PHYS_SIZE or phys.shape[0] < 1:
             raise ValueError(f"kernel phys: expected shape (M, {PHYS_SIZE}), got {phys.shape}")
-        params.setflags(write=False)
-        phys.setflags(write=False)
+        if axes.ndim != 2 or axes.shape[1] != AXES_SIZE:
+            raise ValueError(f"kernel axes: expected shape (M, {AXES_SIZE}), got {axes.shape}")
+        if gimbal.ndim != 2 or gimbal.shape[1] != GIM_SIZE:
+            raise ValueError(f"kernel gimbal: expected shape (M, {GIM_SIZE}), got {gimbal.shape}")
+        if gimbal.shape[0] and not axes.shape[0]:
+            raise ValueError("kernel gimbal: gimbal dynamics need the CMG axes rows (axes)")
+        for a in (params, phys, axes, gimbal):
+            a.setflags(write=False)
         self.substeps = int(substeps)
         self.params = params
         self.phys = phys
+        self.axes = axes
+        self.gimbal = gimbal
 
     @staticmethod
     def physical_row(
@@ -618,14 +950,60 @@ class KernelModel:
         row[PHYS_SIN_DELTA] = math.sin(pyramid_angle)
         return row
 
+    @staticmethod
+    def axes_rows(ks: np.ndarray, kc: np.ndarray) -> np.ndarray:
+        """Axes rows ``(..., AXES_SIZE)`` from the unit-momentum coefficients ``ks``, ``kc``
+        ``(..., 3, 4)`` (:func:`cmg_gym.physics.cmg_axes`)."""
+        lead = ks.shape[:-2]
+        return np.concatenate([ks.reshape(lead + (12,)), kc.reshape(lead + (12,))], axis=-1)
+
+    @staticmethod
+    def gimbal_rows(
+        inertia: np.ndarray,
+        gimbal_axes: np.ndarray,
+        gimbal_inertia: float,
+        bandwidth: float,
+        max_torque: float,
+        split: int,
+    ) -> np.ndarray:
+        """Gimbal rows ``(..., GIM_SIZE)``: body ``inertia`` ``(..., 3, 3)`` (gimbals
+        included), ``gimbal_axes`` ``G`` ``(..., 3, 4)``, the gimbal inertia about its axis
+        (kg m^2, > 0), the rate loop's bandwidth (rad/s), the motor's torque limit (N m,
+        ``inf`` for none) and the RK4 steps per substep (``split``, >= 1)."""
+        g = np.asarray(gimbal_axes, dtype=np.float64)
+        eff = np.asarray(inertia, dtype=np.float64) - gimbal_inertia * (g @ np.swapaxes(g, -1, -2))
+        lead = g.shape[:-2]
+        row = np.empty(lead + (GIM_SIZE,))
+        row[..., GIM_INERTIA] = gimbal_inertia
+        row[..., GIM_BANDWIDTH] = bandwidth
+        row[..., GIM_MAX_TORQUE] = max_torque
+        row[..., GIM_EFF_INV] = np.linalg.inv(eff).reshape(lead + (9,))
+        row[..., GIM_AXES] = g.reshape(lead + (12,))
+        row[..., GIM_SPLIT] = split
+        return row
+
     def with_phys(self, phys: np.ndarray) -> KernelModel:
         """The same model with other physical rows (e.g. one per env)."""
-        return KernelModel(self.substeps, self.params, phys)
+        return KernelModel(self.substeps, self.params, phys, self.axes, self.gimbal)
+
+    def with_rows(
+        self, phys: np.ndarray, axes: np.ndarray | None, gimbal: np.ndarray | None
+    ) -> KernelModel:
+        """The same model with other physical, axes and gimbal rows (None: none)."""
+        return KernelModel(self.substeps, self.params, phys, axes, gimbal)
+
+    @property
+    def has_gimbal_dynamics(self) -> bool:
+        """True when the gimbal rates are a state (gimbal inertia and motor)."""
+        return self.gimbal.shape[0] > 0
 
 
 NO_TORQUE = np.zeros((1, 3))
 """The torque argument meaning none (shared, read-only)."""
 NO_TORQUE.setflags(write=False)
+NO_RATES = np.zeros((0, 4))
+"""The gimbal-rate argument of a model without gimbal dynamics."""
+NO_RATES.setflags(write=False)
 
 
 def _batch_size(
@@ -635,27 +1013,35 @@ def _batch_size(
     time: np.ndarray,
     model: KernelModel,
     torque: np.ndarray,
+    gimbal_rates: np.ndarray,
 ) -> int:
     """N, or ``ValueError`` on mismatched shapes (the compiled loops do not bounds-check)."""
     n = x.shape[0]
+    rows = (1, n)
     if (
         x.shape != (n, STATE_SIZE)
         or q_target.shape != (n, 4)
         or time.shape != (n,)
         or (actions is not None and actions.shape != (n, 4))
-        or model.phys.shape[0] not in (1, n)
+        or model.phys.shape[0] not in rows
         or torque.shape not in ((1, 3), (n, 3))
+        or model.axes.shape[0] not in (0, 1, n)
+        or model.gimbal.shape[0] not in (0, 1, n)
+        or gimbal_rates.shape != ((n, 4) if model.has_gimbal_dynamics else (0, 4))
     ):
         got = ", ".join(
             f"{name} {None if a is None else a.shape}"
             for name, a in (
                 ("x", x), ("actions", actions), ("q_target", q_target), ("time", time),
-                ("model.phys", model.phys), ("torque", torque),
+                ("model.phys", model.phys), ("torque", torque), ("model.axes", model.axes),
+                ("model.gimbal", model.gimbal), ("gimbal_rates", gimbal_rates),
             )
         )  # fmt: skip
         raise ValueError(
             "kernel: expected x (N, 11), actions (N, 4), q_target (N, 4), time (N,), "
-            f"model.phys (1 or N, {PHYS_SIZE}), torque (1 or N, 3); got {got}"
+            f"model.phys (1 or N, {PHYS_SIZE}), torque (1 or N, 3), model.axes and "
+            "model.gimbal (0, 1 or N rows), gimbal_rates (N, 4) with gimbal rows and (0, 4) "
+            f"without; got {got}"
         )
     return n
 
@@ -669,6 +1055,7 @@ def step(
     model: KernelModel,
     torque: np.ndarray | None = None,
     out: np.ndarray | None = None,
+    gimbal_rates: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Advance packed states ``x = [q, omega, sigma]`` ``(N, 11)`` by one control interval.
 
@@ -679,6 +1066,11 @@ def step(
     interval (for the observation). ``torque``: an external torque (N m, body axes)
     held over the interval, ``(1, 3)`` shared or ``(N, 3)``; default none. ``x`` is
     not modified.
+
+    With gimbal dynamics (``model.gimbal`` rows) the scaled actions are the rate loop's
+    commands, ``gimbal_rates`` ``(N, 4)`` the actual rates at the interval's start (a
+    state the caller keeps: ``y``'s rates are those at its end), and the gimbal angles
+    are integrated with the rest.
 
     Returns ``(x_new, y, obs)``: the new packed state ``(N, 11)`` (written into ``out``
     if given, an array other than ``x``: the envs alternate two buffers), ``y``
@@ -691,12 +1083,13 @@ def step(
     may have been written, but ``x`` never is.
     """
     torque = NO_TORQUE if torque is None else torque
-    n = _batch_size(x, actions, q_target, time, model, torque)
+    rates = NO_RATES if gimbal_rates is None else np.ascontiguousarray(gimbal_rates, np.float64)
+    n = _batch_size(x, actions, q_target, time, model, torque, rates)
     if out is None:
         out = np.empty((n, STATE_SIZE))
     elif out.shape != (n, STATE_SIZE) or out is x:
         raise ValueError(f"kernel: out must be a new ({n}, {STATE_SIZE}) array")
-    return step_checked(x, actions, q_target, time, model, torque, out)
+    return step_checked(x, actions, q_target, time, model, torque, out, rates)
 
 
 def step_checked(
@@ -707,6 +1100,7 @@ def step_checked(
     model: KernelModel,
     torque: np.ndarray,
     out: np.ndarray,
+    gimbal_rates: np.ndarray = NO_RATES,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`step` without its argument checks, for callers that built every array to
     the kernel's shapes themselves (:class:`cmg_gym.core.SlewBatch`: at one env the checks
@@ -714,19 +1108,8 @@ def step_checked(
     n = x.shape[0]
     y = np.empty((n, OUT_SIZE))
     obs = np.empty((n, OBS_SIZE), dtype=np.float32)
-    args = (
-        x,
-        actions,
-        q_target,
-        time,
-        torque,
-        model.substeps,
-        model.phys,
-        model.params,
-        out,
-        y,
-        obs,
-    )
+    args = (x, actions, q_target, time, torque, model.substeps, model.phys, model.params,
+            model.axes, model.gimbal, gimbal_rates, out, y, obs)  # fmt: skip
     if _step_serial(*args) if n < PARALLEL_MIN_BATCH else _chooser.run(n, args, model.substeps):
         raise nonfinite_action_error(actions)
     return out, y, obs
@@ -745,19 +1128,25 @@ def nonfinite_action_error(actions: np.ndarray) -> ValueError:
 
 
 def measure(
-    x: np.ndarray, q_target: np.ndarray, time: np.ndarray, *, model: KernelModel
+    x: np.ndarray,
+    q_target: np.ndarray,
+    time: np.ndarray,
+    *,
+    model: KernelModel,
+    gimbal_rates: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The ``(y, obs)`` of :func:`step` for states ``x`` without advancing them (zero
-    rates): error quaternion ``conj(q) (x) q_target`` (scalar part >= 0), attitude error
-    angle (rad), normalized singularity measure, CMG momentum (body axes), total
-    inertial momentum (Eq. 2), and the reward terms of that state at zero action."""
-    n = _batch_size(x, None, q_target, time, model, NO_TORQUE)
+    rates, or with gimbal dynamics the ``gimbal_rates`` given): error quaternion
+    ``conj(q) (x) q_target`` (scalar part >= 0), attitude error angle (rad), normalized
+    singularity measure, CMG momentum (body axes), total inertial momentum (Eq. 2), and
+    the reward terms of that state at zero action."""
+    rates = NO_RATES if gimbal_rates is None else np.ascontiguousarray(gimbal_rates, np.float64)
+    n = _batch_size(x, None, q_target, time, model, NO_TORQUE, rates)
     y = np.empty((n, OUT_SIZE))
     obs = np.empty((n, OBS_SIZE), dtype=np.float32)
     # float32 zeros: the same compiled specialization as the usual float32 actions; serial,
     # since without substeps the call is cheap and would only skew _chooser's timings
     zeros = np.zeros((n, 4), dtype=np.float32)
-    _step_serial(
-        x, zeros, q_target, time, NO_TORQUE, 0, model.phys, model.params, np.empty_like(x), y, obs
-    )
+    _step_serial(x, zeros, q_target, time, NO_TORQUE, 0, model.phys, model.params, model.axes,
+                 model.gimbal, rates, np.empty_like(x), y, obs)  # fmt: skip
     return y, obs

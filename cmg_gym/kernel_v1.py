@@ -28,6 +28,7 @@ from numba import njit, prange
 
 from cmg_gym.kernel import (
     BLOCK,
+    NO_RATES,
     PARALLEL_MIN_BATCH,
     KernelModel,
     VariantChooser,
@@ -224,15 +225,16 @@ def rows(
     _chooser.serial(*args) if n < PARALLEL_MIN_BATCH else _chooser.run(n, args)
 
 
-def _step_impl(x, actions, q_target, time, torque, substeps, phys, params, x_out, y, obs0,
-               sigma0, previous, p, obs, terms, reward, applied, terminated):  # fmt: skip
+def _step_impl(x, actions, q_target, time, torque, substeps, phys, params, axes, gim, grate,
+               x_out, y, obs0, sigma0, previous, p, obs, terms, reward, applied,
+               terminated):  # fmt: skip
     n = x.shape[0]
     nonfinite = 0
     for b in prange((n + BLOCK - 1) // BLOCK):
         lo = b * BLOCK
         hi = min(n, lo + BLOCK)
         nonfinite += step_block(lo, hi, x, actions, q_target, time, torque, substeps, phys,
-                                params, x_out, y, obs0)  # fmt: skip
+                                params, axes, gim, grate, x_out, y, obs0)  # fmt: skip
         _block(lo, hi, y, y, False, obs0, sigma0, actions, previous, p, obs, terms, reward,
                applied, terminated)  # fmt: skip
     return nonfinite
@@ -274,8 +276,9 @@ def step(
         work = (np.empty((n, OBS_SIZE), dtype=np.float32), np.empty((n, V1_TERMS)),
                 np.empty(n), np.empty(n, dtype=np.bool_))  # fmt: skip
     obs0, terms, reward, terminated = work  # obs0: the kernel's v0 observation
-    args = (x, actions, q_target, time, torque, model.substeps, model.phys, model.params, out,
-            y, obs0, sigma0, previous, p, obs, terms, reward, applied, terminated)  # fmt: skip
+    args = (x, actions, q_target, time, torque, model.substeps, model.phys, model.params,
+            model.axes, model.gimbal, NO_RATES, out, y, obs0, sigma0, previous, p, obs, terms,
+            reward, applied, terminated)  # fmt: skip
     chooser = _step_chooser
     if chooser.serial(*args) if n < PARALLEL_MIN_BATCH else chooser.run(n, args, model.substeps):
         raise nonfinite_action_error(actions)

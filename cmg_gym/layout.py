@@ -119,6 +119,27 @@ PHYS_COS_DELTA, PHYS_SIN_DELTA = 19, 20
 """cos and sin of the pyramid angle."""
 PHYS_SIZE = 21
 
+# -- CMG axes rows (per env or shared; with misalignment or gimbal dynamics only) ----------
+AXES_KS = slice(0, 12)
+"""``Ks`` (3, 4) row-major: column i is the coefficient of ``sin(sigma_i)`` in CMG i's unit
+momentum (Eq. 3 with each CMG's frame tilted by its misalignment rotation)."""
+AXES_KC = slice(12, 24)
+"""``Kc`` (3, 4) row-major: the coefficient of ``cos(sigma_i)``."""
+AXES_SIZE = 24
+
+# -- gimbal dynamics rows (per env or shared; with gimbal inertia only) -------------------
+GIM_INERTIA, GIM_BANDWIDTH, GIM_MAX_TORQUE = 0, 1, 2
+"""Gimbal inertia about its axis ``J`` (kg m^2), rate-loop bandwidth (rad/s), motor torque
+limit (N m; inf for none)."""
+GIM_EFF_INV = slice(3, 12)
+"""``(I - J G G^T)^-1`` row-major: the body's inverse inertia with the gimbals free to turn
+about their axes (G: the gimbal axes)."""
+GIM_AXES = slice(12, 24)
+"""``G`` (3, 4) row-major: column i is gimbal i's axis in body axes."""
+GIM_SPLIT = 24
+"""RK4 steps of the gimbal dynamics per substep (an integer, the same in every row)."""
+GIM_SIZE = 25
+
 # -- CMGSlew-v1 parameters (built by cmg_gym.config.SlewConfigV1, read by cmg_gym.kernel_v1) --
 V1_ATT_SCALE, V1_ATT_DEN = 0, 1
 """``attitude_scale`` (rad) and ``log1p(pi / attitude_scale)``."""

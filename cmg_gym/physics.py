@@ -41,6 +41,40 @@ def _pyramid_coefficients(pyramid_angle: float) -> tuple[np.ndarray, np.ndarray]
     return ks, kc
 
 
+def rotation_matrix(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` of rotation vectors ``(..., 3)`` (rad), Rodrigues'
+    formula: a vector ``v`` turned about ``rotvec``'s axis by its norm is ``R v``."""
+    rotvec = np.asarray(rotvec, dtype=np.float64)
+    angle = np.sqrt(np.sum(rotvec * rotvec, axis=-1))[..., None, None]
+    k = np.zeros(rotvec.shape[:-1] + (3, 3))
+    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -rotvec[..., 2], rotvec[..., 1], -rotvec[..., 0]
+    k = k - np.swapaxes(k, -1, -2)  # the cross-product matrix of rotvec
+    # sin(a)/a and (1 - cos(a))/a^2, by their series below 1e-4 rad (no 0/0 at a = 0)
+    small = angle < 1e-4
+    a = np.where(small, 1.0, angle)
+    s = np.where(small, 1.0 - angle**2 / 6.0, np.sin(a) / a)
+    c = np.where(small, 0.5 - angle**2 / 24.0, (1.0 - np.cos(a)) / a**2)
+    return np.eye(3) + s * k + c * (k @ k)
+
+
+def cmg_axes(
+    pyramid_angle: float, rotvec: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(Ks, Kc, G)``, each ``(..., 3, 4)``: CMG i's unit momentum is ``Ks[:, i] sin(sigma_i)
+    + Kc[:, i] cos(sigma_i)`` (Eq. 3) and ``G[:, i]`` its gimbal axis (``Kc_i x Ks_i``).
+
+    ``rotvec`` ``(..., 4, 3)`` (rad): each CMG's mounting misalignment, a small rotation of
+    its whole frame (gimbal axis, and the rotor's reference direction at sigma = 0) in body
+    axes; None: the ideal pyramid."""
+    ks, kc = _pyramid_coefficients(float(pyramid_angle))
+    if rotvec is not None:
+        r = rotation_matrix(rotvec)  # (..., 4, 3, 3)
+        ks = np.einsum("...iab,bi->...ai", r, ks)
+        kc = np.einsum("...iab,bi->...ai", r, kc)
+    g = np.cross(kc, ks, axis=-2)
+    return np.array(ks), np.array(kc), g
+
+
 def unit_momenta(sigma: np.ndarray, pyramid_angle: float) -> np.ndarray:
     """Each CMG's unit momentum vector, ``(..., 3, 4)``: column i is CMG i's term of Eq. (3)."""
     s, c = _trig(sigma)

@@ -35,13 +35,20 @@ import numpy as np
 
 from cmg_gym import layout as L
 from cmg_gym import physics
+from cmg_gym.kernel import KernelModel
 from cmg_gym.params import Spacecraft, real_number
 
 
-def _nonneg(name: str, value: object, unit: str = "") -> float:
+def _bounded(name: str, value: object, lo: float, hi: float | None, unit: str) -> float:
+    """``value`` as a float in ``[lo, hi]`` (``hi`` None: no upper bound), or ``ValueError``
+    naming ``name`` and the bound (NaN and inf included, which :func:`real_number` would
+    only call not finite)."""
+    where = f"must be >= {lo:g}{unit}" if hi is None else f"must lie in [{lo:g}, {hi:g}]{unit}"
+    if isinstance(value, (float, np.floating)) and not math.isfinite(value):
+        raise ValueError(f"{name}: {where} (finite), got {value!r}")
     v = real_number(value, name)
-    if v < 0:
-        raise ValueError(f"{name}: must be >= 0{unit}, got {value!r}")
+    if v < lo or (hi is not None and v > hi):
+        raise ValueError(f"{name}: {where}, got {value!r}")
     return v
 
 
@@ -49,12 +56,7 @@ def _validated(obj: Any, bounds: dict[str, tuple[float, float | None, str]]) -> 
     kwarg = {cls: key for key, cls in FEATURES.items()}.get(type(obj), type(obj).__name__)
     for name, (lo, hi, unit) in bounds.items():
         prefix = f"{kwarg}.{name}"
-        v = _nonneg(prefix, getattr(obj, name), unit) if lo == 0 else real_number(
-            getattr(obj, name), prefix)  # fmt: skip
-        if v < lo or (hi is not None and v > hi):
-            top = "" if hi is None else f", {hi:g}"
-            raise ValueError(f"{prefix}: must lie in [{lo:g}{top}]{unit}, got {v!r}")
-        object.__setattr__(obj, name, v)
+        object.__setattr__(obj, name, _bounded(prefix, getattr(obj, name), lo, hi, unit))
 
 
 @dataclass(frozen=True)
@@ -66,23 +68,35 @@ class ModelUncertainty:
     definite, products of inertia scaled with their axes; drawn again until the
     triangle inequality of a rigid body holds); ``wheel_momentum``: ``h`` scaled by
     ``1 + u``, ``u`` uniform in ``+-wheel_momentum``; ``pyramid_angle_deg``: delta
-    offset by a uniform draw in ``+-pyramid_angle_deg``.
+    offset by a uniform draw in ``+-pyramid_angle_deg``; ``misalignment_deg``: each CMG's
+    mounting tilted, its whole frame (gimbal axis, and the rotor's direction at sigma = 0)
+    turned by its own small rotation, about an axis uniform on the sphere by an angle
+    uniform in ``[0, misalignment_deg]`` (drawn after the others, and only when > 0).
+
+    Which model sees what: the dynamics and ``info``'s momenta (``cmg_momentum``,
+    ``total_momentum_inertial``) are the true cluster's, so the total momentum stays
+    conserved in ``info``; the singularity measure (observation, reward, termination,
+    ``info``) is the untilted pyramid's at the true gimbal angles (with the drawn delta,
+    as before), since it is what a controller computes from its gimbal angles with the
+    model it has; and controllers built from the env's ``config`` have the ideal pyramid.
+    ``info["task"]["misalignment_deg"]`` ``(4, 3)``: each CMG's rotation vector in deg.
     """
 
     inertia: float = 0.0
     wheel_momentum: float = 0.0
     pyramid_angle_deg: float = 0.0
+    misalignment_deg: float = 0.0
 
     def __post_init__(self) -> None:
         _validated(
             self,
             {"inertia": (0, 0.9, ""), "wheel_momentum": (0, 0.9, ""),
-             "pyramid_angle_deg": (0, 30.0, " deg")},
+             "pyramid_angle_deg": (0, 30.0, " deg"), "misalignment_deg": (0, 10.0, " deg")},
         )  # fmt: skip
 
     @property
     def active(self) -> bool:
-        return self.inertia > 0 or self.wheel_momentum > 0 or self.pyramid_angle_deg > 0
+        return any(getattr(self, f.name) > 0 for f in fields(self))
 
 
 @dataclass(frozen=True)
@@ -148,22 +162,64 @@ class Actuator:
     ``rate_noise`` (rad/s, 1 sigma): white noise on the command. The rates are held
     over each interval, as in the nominal env; the result is clipped to
     ``max_gimbal_rate``. Order: noise, lag, acceleration limit, rate limit.
+
+    Gimbal dynamics, with ``gimbal_inertia`` ``J_g`` > 0 (kg m^2, each gimbal with its
+    rotor about the gimbal axis; 0: none, the paper's model): the rates above are then
+    the commands of a rate loop in each gimbal's motor, and the actual gimbal rates are
+    a state integrated with the body (the kernel's RK4). The motor asks for
+    ``J_g k (r - v)`` (``k`` = ``rate_loop_bandwidth``, rad/s; ``r`` the command, ``v``
+    the actual rate) plus the gyroscopic load ``h gt . omega`` that the body rate puts on
+    the gimbal, so unsaturated ``v_dot = k (r - v)`` relative to the body; the motor
+    torque is clipped to ``+-max_gimbal_torque`` (N m; 0: no limit), and then the rate
+    falls behind (``J_g v_dot = u_max + h gt . omega - J_g gg . omega_dot``). The body
+    feels the gimbals' momentum ``J_g G v`` and their reaction, as Basilisk's
+    ``vscmgStateEffector`` (balanced wheels, equal gimbal-frame inertias across the
+    axis, so the cluster's inertia is constant and inside the spacecraft's):
+    ``(I - J_g G G^T) omega_dot = -omega x L - C v - G F + e``, ``F`` the gimbals' net
+    torques. ``info["gimbal_rates"]`` is then the actual rates at the step's end, and
+    every episode starts with the gimbals at rest. ``J_g = 0`` is the nominal env bit
+    for bit; a torque limit needs ``J_g > 0``.
     """
 
     lag_time_constant: float = 0.0
     max_gimbal_acceleration: float = 0.0
     rate_noise: float = 0.0
+    gimbal_inertia: float = 0.0
+    rate_loop_bandwidth: float = 4.0
+    max_gimbal_torque: float = 0.0
 
     def __post_init__(self) -> None:
         _validated(
             self,
             {"lag_time_constant": (0, 100.0, " s"), "max_gimbal_acceleration": (0, None, " rad/s^2"),
-             "rate_noise": (0, 1.0, " rad/s")},
+             "rate_noise": (0, 1.0, " rad/s"), "gimbal_inertia": (0, None, " kg m^2"),
+             "rate_loop_bandwidth": (0, None, " rad/s"), "max_gimbal_torque": (0, None, " N m")},
         )  # fmt: skip
+        if self.gimbal_inertia > 0 and self.rate_loop_bandwidth <= 0:
+            raise ValueError(
+                "actuator.rate_loop_bandwidth: must be > 0 rad/s with gimbal_inertia > 0, "
+                f"got {self.rate_loop_bandwidth!r}"
+            )
+        if self.max_gimbal_torque > 0 and self.gimbal_inertia == 0:
+            raise ValueError(
+                "actuator.max_gimbal_torque: a torque limit needs gimbal_inertia > 0 kg m^2 "
+                f"(a gimbal without inertia has no torque to limit), got gimbal_inertia 0 and "
+                f"max_gimbal_torque {self.max_gimbal_torque!r}"
+            )
+
+    @property
+    def shapes_command(self) -> bool:
+        """True when noise, lag or an acceleration limit act on the commanded rates."""
+        return self.lag_time_constant > 0 or self.max_gimbal_acceleration > 0 or self.rate_noise > 0
+
+    @property
+    def gimbal_dynamics(self) -> bool:
+        """True when the gimbals have inertia and motors (the rates are a state)."""
+        return self.gimbal_inertia > 0
 
     @property
     def active(self) -> bool:
-        return any(getattr(self, f.name) > 0 for f in fields(self))
+        return self.shapes_command or self.gimbal_dynamics
 
 
 @dataclass(frozen=True)
@@ -281,6 +337,22 @@ class TaskState:
             self.inertia = np.repeat(config.spacecraft.inertia[None], n, axis=0)
             self.wheel_momentum = np.full(n, config.cluster.wheel_momentum)
             self.pyramid_angle = np.full(n, config.cluster.pyramid_angle)
+        # The kernel's CMG axes rows: with misalignment, and for gimbal dynamics (which
+        # compute with the axes); per env where anything is drawn per episode.
+        self.tilted = bool(self.uncertainty and self.uncertainty.misalignment_deg > 0)
+        self.gimbal_dynamics = bool(self.actuator and self.actuator.gimbal_dynamics)
+        self.axes = self.gimbal = None
+        if self.tilted:
+            self.rotvec = np.zeros((n, 4, 3))
+        if self.tilted or self.gimbal_dynamics:
+            ks, kc, gg = physics.cmg_axes(config.cluster.pyramid_angle)
+            rows = n if self.uncertainty else 1
+            self.axes = np.repeat(KernelModel.axes_rows(ks, kc)[None], rows, axis=0)
+            if self.gimbal_dynamics:
+                self.gimbal = np.repeat(
+                    self._gimbal_rows(config.spacecraft.inertia, gg)[None], rows, axis=0
+                )
+                self.gimbal_rate = np.zeros((n, 4))
         if self.sensing:
             self.att_bias = np.zeros((n, 3))
             self.rate_bias = np.zeros((n, 3))
@@ -322,6 +394,19 @@ class TaskState:
             # libm's, as KernelModel.physical_row
             phys[idx, L.PHYS_COS_DELTA] = [math.cos(d) for d in delta]
             phys[idx, L.PHYS_SIN_DELTA] = [math.sin(d) for d in delta]
+            rotvec = None
+            if self.tilted:
+                axis = _unit_rows(np.concatenate([g.normal(size=(4, 3)) for g in gens]))
+                tilt = np.concatenate([g.uniform(0.0, u.misalignment_deg, 4) for g in gens])
+                rotvec = (np.radians(tilt)[:, None] * axis).reshape(-1, 4, 3)
+                self.rotvec[idx] = rotvec
+            if self.axes is not None:
+                tilted = [physics.cmg_axes(d, None if rotvec is None else rotvec[j])
+                          for j, d in enumerate(delta)]  # fmt: skip
+                self.axes[idx] = [KernelModel.axes_rows(ks, kc) for ks, kc, _ in tilted]
+                if self.gimbal is not None:
+                    self.gimbal[idx] = [self._gimbal_rows(inertia[j], gg)
+                                        for j, (_, _, gg) in enumerate(tilted)]  # fmt: skip
         s = self.sensing
         if s:
             att, rate = np.empty((len(idx), 3)), np.empty((len(idx), 3))
@@ -341,10 +426,13 @@ class TaskState:
             self.nadir[idx] = _unit_rows(nadir)
         a = self.actuator
         if a:
+            if self.gimbal_dynamics:
+                self.gimbal_rate[idx] = 0.0
             self.applied[idx] = 0.0
-            for i, g in zip(idx, gens, strict=True):
-                self.rate_noise[i] = g.normal(size=(steps, 4))
-            self.rate_noise[idx] *= a.rate_noise
+            if a.shapes_command:
+                for i, g in zip(idx, gens, strict=True):
+                    self.rate_noise[i] = g.normal(size=(steps, 4))
+                self.rate_noise[idx] *= a.rate_noise
         f = self.fault
         if f:
             draws = np.array([(g.uniform(), g.integers(4), g.uniform(f.time_min, f.time_max))
@@ -355,16 +443,38 @@ class TaskState:
             first = np.ceil(draws[:, 2] / cfg.dt - 1e-9).astype(np.int64)
             self.fault_step[idx] = np.where(hit, first, np.iinfo(np.int64).max)
 
+    def _gimbal_rows(self, inertia: np.ndarray, gimbal_axes: np.ndarray) -> np.ndarray:
+        a = self.actuator
+        assert a is not None
+        limit = a.max_gimbal_torque if a.max_gimbal_torque > 0 else math.inf
+        return KernelModel.gimbal_rows(inertia, gimbal_axes, a.gimbal_inertia,
+                                       a.rate_loop_bandwidth, limit, self.config.gimbal_split)  # fmt: skip
+
     def model(self, rows: Any = None) -> Any:
-        """The kernel model of envs ``rows`` (default all): their drawn physical rows."""
+        """The kernel model of envs ``rows`` (default all): their drawn physical rows, and
+        the CMG axes and gimbal rows where misalignment or gimbal dynamics are on."""
         base = self.config.kernel_model
-        if self.phys is None:
+        if self.phys is None and self.axes is None:
             return base
-        if rows is not None:
-            return base.with_phys(self.phys[rows])
-        if self._model is None:  # rebuilt after each draw (the model's arrays are read-only)
-            self._model = base.with_phys(self.phys.copy())
-        return self._model
+
+        def pick(a: np.ndarray | None, per_env: bool = True) -> np.ndarray | None:
+            # copies: the model's arrays are made read-only, these are redrawn in place
+            if a is None or not per_env:
+                return a
+            return a[rows] if rows is not None else a.copy()
+
+        per_env = self.uncertainty is not None  # else the axes and gimbal rows are shared
+        if rows is None and self._model is not None:  # rebuilt after each draw
+            return self._model
+        phys = base.phys if self.phys is None else pick(self.phys)
+        model = base.with_rows(phys, pick(self.axes, per_env), pick(self.gimbal, per_env))
+        if rows is None:
+            self._model = model
+        return model
+
+    def rates(self, rows: Any = slice(None)) -> np.ndarray | None:
+        """The actual gimbal rates of envs ``rows`` with gimbal dynamics (a state), else None."""
+        return self.gimbal_rate[rows] if self.gimbal_dynamics else None
 
     # -- step --------------------------------------------------------------
 
@@ -374,7 +484,7 @@ class TaskState:
         a = self.actuator
         dt = self.config.dt
         out = actions
-        if a:
+        if a and a.shapes_command:
             max_rate = self.config.cluster.max_gimbal_rate
             k = np.clip(steps - 1, 0, self.rate_noise.shape[1] - 1)
             cmd = np.clip(actions, -1.0, 1.0) + self.rate_noise[np.arange(self.n), k] / max_rate
@@ -392,8 +502,16 @@ class TaskState:
                 out[stuck, self.fault_gimbal[stuck]] = 0.0
         return out
 
-    def commit(self, applied: np.ndarray, keep: np.ndarray | None = None) -> None:
-        """Remember the rates applied this step (the lag's and limit's previous rates)."""
+    def commit(
+        self, applied: np.ndarray, keep: np.ndarray | None = None, y: np.ndarray | None = None
+    ) -> None:
+        """Remember the rates applied this step (the lag's and limit's previous rates) and,
+        with gimbal dynamics, the actual gimbal rates at its end (from the kernel output
+        ``y``)."""
+        if self.gimbal_dynamics and y is not None:
+            rates = y[:, L.RATES]
+            self.gimbal_rate = rates.copy() if keep is None else np.where(
+                keep[:, None], rates, self.gimbal_rate)  # fmt: skip
         if self.actuator:
             if keep is None:
                 self.applied = np.array(applied, dtype=np.float64)
@@ -447,6 +565,8 @@ class TaskState:
             out["inertia"] = self.inertia[idx].copy()
             out["wheel_momentum"] = self.wheel_momentum[idx].copy()
             out["pyramid_angle_deg"] = np.degrees(self.pyramid_angle[idx])
+            if self.tilted:
+                out["misalignment_deg"] = np.degrees(self.rotvec[idx])
         if self.sensing:
             out["attitude_bias_deg"] = np.degrees(np.linalg.norm(self.att_bias[idx], axis=-1))
             out["rate_bias"] = self.rate_bias[idx].copy()

@@ -15,10 +15,20 @@ from cmg_gym import physics
 from tests import v0_digest
 
 ZERO_SIZE = {
-    "model_uncertainty": {"inertia": 0.0, "wheel_momentum": 0.0, "pyramid_angle_deg": 0.0},
+    "model_uncertainty": {
+        "inertia": 0.0,
+        "wheel_momentum": 0.0,
+        "pyramid_angle_deg": 0.0,
+        "misalignment_deg": 0.0,
+    },
     "sensing": {"attitude_noise_deg": 0.0, "rate_noise": 0.0},
     "disturbance": {"constant_torque": 0.0},
-    "actuator": {"lag_time_constant": 0.0, "max_gimbal_acceleration": 0.0},
+    "actuator": {
+        "lag_time_constant": 0.0,
+        "max_gimbal_acceleration": 0.0,
+        "gimbal_inertia": 0.0,
+        "max_gimbal_torque": 0.0,
+    },
     "fault": {"probability": 0.0},
 }
 
