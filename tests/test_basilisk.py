@@ -171,3 +171,38 @@ def test_env_difference_to_the_paper_model_is_its_zero_order_hold(result: X.Cros
         rk4 = _comparison(result, "env", "env_fine_substeps", dt=dt)["attitude_error_max_deg"]
         zoh = _comparison(result, "env", "paper_model", dt=dt)["attitude_error_max_deg"]
         assert rk4 < 1e-2 * zoh
+
+
+_GIMBAL: dict[tuple[str, float], dict] = {}
+
+
+@pytest.fixture(params=[(c, m) for c in ("paper_open_loop", "sinusoids") for m in X.MOTORS],
+                ids=lambda p: f"{p[0]}-limit{p[1].max_torque:g}")  # fmt: skip
+def gimbal(request: pytest.FixtureRequest) -> dict:
+    """The gimbal-dynamics cross-check of one case and motor, computed once per session."""
+    _basilisk()
+    name, motor = request.param
+    if name == "paper_open_loop":
+        pytest.importorskip("baselines.open_loop", reason="baselines.open_loop is not available")
+    key = (name, motor.max_torque)
+    if key not in _GIMBAL:
+        _GIMBAL[key] = X.crosscheck_gimbal_dynamics(X.CASES[name], motor)
+    return _GIMBAL[key]
+
+
+def test_env_gimbal_dynamics_match_basilisk_with_the_same_gimbal_inertia(gimbal: dict) -> None:
+    """The env's gimbal inertia and rate-loop motor against Basilisk's VSCMG effector running
+    the same loop on the same commands (issue 27): after 150 s within 0.01 deg and 1e-5 rad/s
+    of Basilisk's step -> 0 limit."""
+    assert gimbal["gimbal_inertia"] == X.GIMBAL_INERTIA
+    assert gimbal["attitude_error_final_deg"] < 1e-2
+    assert gimbal["body_rate_error_final"] < 1e-5
+    assert gimbal["body_rate_error_max"] < 1e-4
+    # the difference is Basilisk's held servo torque: it shrinks as Basilisk's step does
+    coarse, fine = gimbal["per_step"]
+    assert fine["gimbal_angle_error_max"] < 0.5 * coarse["gimbal_angle_error_max"]
+    assert gimbal["momentum_drift_per_h_env"] < 1e-6
+    if gimbal["max_gimbal_torque"] > 0:
+        assert gimbal["saturated_fraction"] > 0.1  # the limit acts, in both simulators
+    else:
+        assert gimbal["saturated_fraction"] == 0.0

@@ -21,6 +21,13 @@ acceleration is torque over inertia). It is made small (``GIMBAL_INERTIA``) and 
 reference can also carry its momentum exactly (``gimbal_inertia=...``), so its
 effect on the comparison is measured rather than assumed.
 
+The env's own gimbal dynamics (``actuator={"gimbal_inertia": ...}``: the gimbal rates a
+state, reached through a rate loop whose motor torque may saturate) are checked the other
+way round: the same gimbal inertia, the same rate loop as Basilisk's gimbal torque (a
+:class:`GimbalMotor`, with and without a torque limit) and the same commanded rates (the
+profile's, held over each command interval), so both simulate the same closed loop and
+only their integration differs (:func:`crosscheck_gimbal_dynamics`).
+
 Run ``python -m validation.basilisk_crosscheck [--json PATH]`` for the comparison table.
 """
 
@@ -62,6 +69,38 @@ ANGLE_GAIN = 0.5
 
 DURATION = 150.0
 """Length of every case (s): the paper's maneuver time."""
+
+
+MOTOR_BANDWIDTH = 20.0
+"""rad/s: the gimbal rate loop of the gimbal-dynamics cross-check (x the env's substep of
+0.025 s: 0.5, well inside RK4's range; x Basilisk's step: 0.1)."""
+
+MOTOR_TORQUE_LIMIT = 4.0
+"""N m: the saturating motor's limit. The gyroscopic load ``h gt . omega`` reaches ~10 N m
+in the cases, so the motor saturates in the fast parts of the runs."""
+
+MOTOR_DT = 0.05
+"""s: the command interval (the env's dt) of the gimbal-dynamics cross-check."""
+
+
+@dataclass(frozen=True)
+class GimbalMotor:
+    """The rate loop of ``actuator={"gimbal_inertia": ..., "rate_loop_bandwidth":
+    bandwidth, "max_gimbal_torque": max_torque}`` (0: no limit), driven by commands held
+    over ``dt``: the profile's rate at each interval's middle."""
+
+    bandwidth: float = MOTOR_BANDWIDTH
+    max_torque: float = 0.0
+    dt: float = MOTOR_DT
+
+    def commands(self, profile: Any, duration: float) -> np.ndarray:
+        """Commanded rates (rad/s), one row per interval ``(n, 4)``."""
+        n = int(round(duration / self.dt))
+        return np.asarray(profile.gimbal_rates((np.arange(n) + 0.5) * self.dt), dtype=np.float64)
+
+
+MOTORS = (GimbalMotor(), GimbalMotor(max_torque=MOTOR_TORQUE_LIMIT))
+"""The gimbal-dynamics cross-check's motors: unlimited and saturating."""
 
 
 # ---------------------------------------------------------------------------
@@ -216,6 +255,7 @@ def run_basilisk(
     case: Case,
     step: float = BASILISK_STEP,
     gimbal_inertia: float = GIMBAL_INERTIA,
+    motor: GimbalMotor | None = None,
 ) -> Trajectory:
     """Simulate ``case`` in Basilisk: VSCMGs as constant-speed CMGs, gimbal torques from a servo.
 
@@ -225,6 +265,12 @@ def run_basilisk(
     gyroscopic reaction ``IW1 Omega omega_t`` with ``omega_t`` extrapolated to the
     step's middle; a weak angle term keeps the angles on the profile. Its errors do
     not enter the comparison: the recorded gimbal history is what drives our side.
+
+    With a ``motor`` the servo is instead the env's rate loop on the motor's commands,
+    from gimbals at rest: each step's torque takes the gimbal rate to where the loop
+    ``v_dot = k (r - v)`` would (``r + (v - r) exp(-k step)``) with the same gyroscopic
+    load fed forward, clipped to the motor's limit; Basilisk's own gimbal equation adds
+    the body's ``-J gg . omega_dot`` as the env's does.
     """
     from Basilisk.architecture import messaging, sysModel
     from Basilisk.simulation import spacecraft as bsk_spacecraft
@@ -244,6 +290,12 @@ def run_basilisk(
     axes = cmg_axes(cl.pyramid_angle)
     sigma0 = np.asarray(profile.gimbal_angles(0.0), dtype=np.float64)
     rate0 = np.asarray(profile.gimbal_rates(0.0), dtype=np.float64)
+    if motor is not None:
+        rate0 = np.zeros(4)
+        commands = motor.commands(profile, case.duration)
+        decay = math.exp(-motor.bandwidth * step)
+        limit = motor.max_torque if motor.max_torque > 0 else math.inf
+        saturated = np.zeros(4)
     n_steps = int(round(case.duration / step))
 
     sim = SimulationBaseClass.SimBaseClass()
@@ -327,16 +379,23 @@ def run_basilisk(
             gt = -sg[:, None] * gs0 + cg[:, None] * gt0
             # omega_t at the step's middle: d(gt . omega)/dt = gt . omega_dot - gamma_dot omega_s
             omega_t = gt @ omega + 0.5 * step * (gt @ omega_dot - gamma_dot * (gs @ omega))
-            target = np.asarray(profile.gimbal_rates(t_end)) + ANGLE_GAIN * (
-                np.asarray(profile.gimbal_angles(t_start)) - gamma
-            )
             # Basilisk's gimbal equation (balanced wheels, IV1 = IV2):
             # IV3 gamma_ddot = u_g + IW1 Omega omega_t - IV3 gg . omega_dot
-            torque = (
-                gimbal_inertia * (target - gamma_dot) / step
-                - iw * wheel * omega_t
-                + gimbal_inertia * (gg @ omega_dot)
-            )
+            if motor is None:
+                target = np.asarray(profile.gimbal_rates(t_end)) + ANGLE_GAIN * (
+                    np.asarray(profile.gimbal_angles(t_start)) - gamma
+                )
+                torque = (
+                    gimbal_inertia * (target - gamma_dot) / step
+                    - iw * wheel * omega_t
+                    + gimbal_inertia * (gg @ omega_dot)
+                )
+            else:
+                r = commands[min(int(t_start / motor.dt + 1e-9), len(commands) - 1)]
+                target = r + (gamma_dot - r) * decay
+                demand = gimbal_inertia * (target - gamma_dot) / step - iw * wheel * omega_t
+                torque = np.clip(demand, -limit, limit)
+                saturated[:] += np.abs(demand) > limit
             self.payload.gimbalTorque = torque.tolist()
             cmd_msg.write(self.payload, now_ns)
             self.wall_time += time.perf_counter() - start
@@ -372,6 +431,7 @@ def run_basilisk(
             "wheel_momentum": iw * wheel,
             "servo_wall_time": servo.wall_time,
             "rate_tracking_error": gamma_dot - profile.gimbal_rates(t),
+            "saturated_fraction": None if motor is None else float(saturated.sum() / (4 * n_steps)),
         },
     )
 
@@ -480,13 +540,19 @@ def run_reference(
 
 def run_env(
     case: Case,
-    history: GimbalHistory,
+    history: GimbalHistory | None,
     dt: float,
     substeps: int = 2,
+    motor: GimbalMotor | None = None,
+    gimbal_inertia: float = GIMBAL_INERTIA,
 ) -> Trajectory:
     """Run ``CMGSlew-v0`` along ``history``: each interval's action is the rate that
     takes the gimbals from the history's angle at its start to the one at its end,
-    the env's zero-order hold of the history's smooth rates."""
+    the env's zero-order hold of the history's smooth rates.
+
+    With a ``motor`` (and no history) the env has gimbal dynamics instead (``actuator``
+    with ``gimbal_inertia`` and the motor's loop) and the actions are the motor's
+    commands, from gimbals at rest."""
     import gymnasium as gym
 
     import cmg_gym  # noqa: F401 (registers CMGSlew-v0)
@@ -495,12 +561,23 @@ def run_env(
     n = int(round(case.duration / dt))
     if abs(n * dt - case.duration) > 1e-9 * case.duration:
         raise ValueError(f"dt: must divide the duration {case.duration} s, got {dt}")
-    env = gym.make(
-        "CMGSlew-v0", dt=dt, substeps=substeps, horizon=case.duration, spacecraft=sc, cluster=cl
-    )
+    kwargs: dict[str, Any] = {}
     t = np.arange(n + 1) * dt
-    sigma = history.angles(t)
-    actions = np.diff(sigma, axis=0) / dt / cl.max_gimbal_rate
+    if motor is None:
+        assert history is not None
+        sigma = history.angles(t)
+        actions = np.diff(sigma, axis=0) / dt / cl.max_gimbal_rate
+    else:
+        if abs(motor.dt - dt) > 1e-12:
+            raise ValueError(f"dt: must be the motor's command interval {motor.dt} s, got {dt}")
+        profile = case.profile()
+        sigma = np.asarray(profile.gimbal_angles(t), dtype=np.float64)
+        actions = motor.commands(profile, case.duration) / cl.max_gimbal_rate
+        kwargs["actuator"] = {"gimbal_inertia": gimbal_inertia,
+                              "rate_loop_bandwidth": motor.bandwidth,
+                              "max_gimbal_torque": motor.max_torque}  # fmt: skip
+    env = gym.make("CMGSlew-v0", dt=dt, substeps=substeps, horizon=case.duration, spacecraft=sc,
+                   cluster=cl, **kwargs)  # fmt: skip
     if np.abs(actions).max() > 1.0:
         raise ValueError("history: gimbal rates exceed the cluster's max_gimbal_rate")
     # One untimed step first: numba loads or compiles the kernel on first use.
@@ -691,6 +768,105 @@ def crosscheck(
     return CrossCheck(case, bsk, reference, paper_model, env, summary)
 
 
+MOTOR_BASILISK_STEPS = (0.002, 0.001)
+"""Basilisk's steps (s) in the gimbal-dynamics cross-check. Its servo holds the motor torque
+over each step while the env's motor acts continuously, and with ``h / J_g`` = 18000 rad/s^2
+per N m s the load's change within a step moves the gimbal: their difference falls as the
+step squared (measured: 2.8e-3, 7.3e-4, 1.9e-4 rad of gimbal angle after 10 s at 5, 2.5,
+1.25 ms), so the comparison is with Basilisk's Richardson limit of the two steps."""
+
+
+def richardson(coarse: Trajectory, fine: Trajectory) -> Trajectory:
+    """The step -> 0 limit ``(4 fine - coarse) / 3`` of two runs whose error falls as the step
+    squared (the fine step half the coarse), on the coarse run's samples."""
+    fine = subsample(fine, coarse.time)
+
+    def limit(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return (4.0 * b - a) / 3.0
+
+    q = limit(coarse.quaternion, fine.quaternion)
+    return Trajectory(
+        time=coarse.time,
+        quaternion=q / np.linalg.norm(q, axis=-1, keepdims=True),
+        omega=limit(coarse.omega, fine.omega),
+        gimbal_angles=limit(coarse.gimbal_angles, fine.gimbal_angles),
+        gimbal_rates=limit(coarse.gimbal_rates, fine.gimbal_rates),
+        total_momentum=limit(coarse.total_momentum, fine.total_momentum),
+        wall_time=coarse.wall_time + fine.wall_time,
+        extra=fine.extra,
+    )
+
+
+def crosscheck_gimbal_dynamics(
+    case: Case,
+    motor: GimbalMotor,
+    basilisk_steps: tuple[float, float] = MOTOR_BASILISK_STEPS,
+    gimbal_inertia: float = GIMBAL_INERTIA,
+) -> dict[str, Any]:
+    """``case``'s profile as commands to the same gimbal rate loop in Basilisk and in the
+    env with gimbal dynamics (dt ``motor.dt``, 2 substeps); the differences on the common
+    samples (the gimbals' included) to Basilisk at each of ``basilisk_steps`` and to their
+    Richardson limit (``basilisk`` rows), and how often Basilisk's motors saturated."""
+    t = np.arange(int(round(case.duration / SAMPLE_INTERVAL)) + 1) * SAMPLE_INTERVAL
+    runs = [run_basilisk(case, step=step, gimbal_inertia=gimbal_inertia, motor=motor)
+            for step in basilisk_steps]  # fmt: skip
+    bsk = richardson(*(subsample(run, t) for run in runs))
+    env_full = run_env(case, None, motor.dt, motor=motor, gimbal_inertia=gimbal_inertia)
+    env = subsample(env_full, t)
+    h = CMGCluster().wheel_momentum
+
+    def gimbal_errors(a: Trajectory, b: Trajectory) -> dict[str, float]:
+        return {
+            **errors(a, b),
+            "gimbal_angle_error_max": float(np.abs(a.gimbal_angles - b.gimbal_angles).max()),
+            "gimbal_rate_error_max": float(np.abs(a.gimbal_rates - b.gimbal_rates).max()),
+        }
+
+    return {
+        "case": case.name,
+        "gimbal_inertia": gimbal_inertia,
+        "bandwidth": motor.bandwidth,
+        "max_gimbal_torque": motor.max_torque,
+        "dt_s": motor.dt,
+        "basilisk_steps_s": list(basilisk_steps),
+        **gimbal_errors(env, bsk),
+        "per_step": [
+            {"step_s": step, **gimbal_errors(env, subsample(run, t))}
+            for step, run in zip(basilisk_steps, runs, strict=True)
+        ],
+        "saturated_fraction": runs[-1].extra["saturated_fraction"],
+        "momentum_drift_per_h_env": momentum_drift(env_full, h),
+        "momentum_drift_per_h_basilisk": momentum_drift(runs[-1], h),
+        "gimbal_rate_max": float(np.abs(runs[-1].gimbal_rates).max()),
+    }
+
+
+def format_gimbal_table(rows: Sequence[dict[str, Any]]) -> str:
+    """The human summary of :func:`crosscheck_gimbal_dynamics`' rows."""
+    r0 = rows[0]
+    steps = " and ".join(f"{1e3 * s:g}" for s in r0["basilisk_steps_s"])
+    lines = [
+        f"CMGSlew-v0 with gimbal dynamics (J_g {r0['gimbal_inertia']:g} kg m^2, rate loop "
+        f"{r0['bandwidth']:g} rad/s, dt {r0['dt_s']:g} s) vs Basilisk on the same commands "
+        f"(steps {steps} ms, and their Richardson limit)",
+        f"  {'case':16s} {'limit':>6s} {'sat.':>6s} {'Basilisk':>9s} {'att final':>10s}"
+        f" {'att max':>9s} {'rate final':>10s} {'rate max':>9s} {'gimbal':>8s} {'gim.rate':>8s}",
+        f"  {'':16s} {'(N m)':>6s} {'':>6s} {'':>9s} {'(deg)':>10s} {'(deg)':>9s} {'(rad/s)':>10s}"
+        f" {'(rad/s)':>9s} {'(rad)':>8s} {'(rad/s)':>8s}",
+    ]
+    for r in rows:
+        limit = f"{r['max_gimbal_torque']:g}" if r["max_gimbal_torque"] > 0 else "none"
+        for label, c in [*((f"{1e3 * p['step_s']:g} ms", p) for p in r["per_step"]),
+                         ("limit", r)]:  # fmt: skip
+            lines.append(
+                f"  {r['case']:16s} {limit:>6s} {r['saturated_fraction']:6.1%} {label:>9s} "
+                f"{c['attitude_error_final_deg']:10.2e} {c['attitude_error_max_deg']:9.2e} "
+                f"{c['body_rate_error_final']:10.2e} {c['body_rate_error_max']:9.2e} "
+                f"{c['gimbal_angle_error_max']:8.1e} {c['gimbal_rate_error_max']:8.1e}"
+            )
+    return "\n".join(lines)
+
+
 # ---------------------------------------------------------------------------
 # Command line
 # ---------------------------------------------------------------------------
@@ -791,15 +967,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     t0 = time.perf_counter()
     for name in tqdm(args.cases, desc="cross-check", unit="case"):
         results.append(crosscheck(CASES[name]))
+    gimbal = [
+        crosscheck_gimbal_dynamics(CASES[name], motor)
+        for name in tqdm(args.cases, desc="gimbal dynamics", unit="case")
+        for motor in MOTORS
+    ]
     summaries = [r.summary for r in results]
     print(format_table(summaries))
+    print(format_gimbal_table(gimbal))
     print(f"total wall time {time.perf_counter() - t0:.1f} s")
     if args.plot:
         plot(results, args.plot)
     if args.json:
         from cmg_gym.io import write_json
 
-        write_json(args.json, {"basilisk_version": version("bsk"), "cases": summaries})
+        write_json(
+            args.json,
+            {"basilisk_version": version("bsk"), "cases": summaries, "gimbal_dynamics": gimbal},
+        )
     return 0
 
 
