@@ -22,6 +22,10 @@ add env ids through the ``cmg_gym.bench_envs`` entry-point group (a list of
 :class:`BenchEnv`; loading it registers the ids) and further figures through
 ``cmg_gym.benchmarks``.
 
+The extended kernel (issue 27: mounting misalignment, gimbal inertia with a motor) is
+measured against the nominal env and against task features of the same kind
+(:data:`EXTENDED_KERNEL`, ``extended_kernel`` in the JSON).
+
 The JSON keeps the keys of earlier releases: ``single_env`` and ``batched_env`` are
 CMGSlew-v0 on the paper's slew; ``envs`` and ``resets`` hold every row.
 """
@@ -126,6 +130,54 @@ def reset_time_ms(make: Callable[[], Any], repeats: int) -> float:
     return 1e3 * best
 
 
+EXTENDED_KERNEL = {
+    "misalignment": {"model_uncertainty": {"misalignment_deg": 1.0}},
+    "gimbal_inertia": {"actuator": {"gimbal_inertia": 0.5, "max_gimbal_torque": 15.0}},
+    "both": {"model_uncertainty": {"misalignment_deg": 1.0},
+             "actuator": {"gimbal_inertia": 0.5, "max_gimbal_torque": 15.0}},
+}  # fmt: skip
+"""The extended kernel's configurations (issue 27): CMGSlew-v0 on the paper's slew with
+mounting misalignment, gimbal inertia with a saturating motor, and both."""
+
+EXTENDED_BASELINES = {
+    "nominal": {},
+    "task_features": {"model_uncertainty": {"inertia": 0.1}, "actuator": {"lag_time_constant": 0.3}},
+}  # fmt: skip
+"""What they are measured against: the nominal env, and the env with task features of the
+same kind (drawn model, actuator), which takes the same path through the task features."""
+
+EXTENDED_TARGET = 0.3
+"""Misalignment and gimbal inertia may add at most 30% to the step time (issue 27)."""
+
+
+def extended_kernel_rows(steps: int, repeats: int) -> list[dict[str, Any]]:
+    """Single-env and batched (N = 1024) step rates of :data:`EXTENDED_KERNEL` against
+    :data:`EXTENDED_BASELINES`, measured in turn in this run; ``added`` is the step time
+    added over each baseline (a fraction)."""
+    configs = {**EXTENDED_BASELINES, **EXTENDED_KERNEL}
+    n = 1024
+    rates: dict[str, dict[str, float]] = {}
+    for name, kwargs in configs.items():
+        rates[name] = {
+            "single": single_env_rate("CMGSlew-v0", steps, repeats, **kwargs),
+            "batched": vector_env_rate(
+                lambda kwargs=kwargs: gym.make_vec("CMGSlew-v0", num_envs=n, **kwargs),
+                n, max(20, steps // 128), repeats,
+            ),
+        }  # fmt: skip
+    rows = []
+    for name in EXTENDED_KERNEL:
+        for mode in ("single", "batched"):
+            row: dict[str, Any] = {"config": name, "mode": mode, "num_envs": 1 if mode == "single"
+                                   else n, "env_steps_per_s": rates[name][mode]}  # fmt: skip
+            for base in EXTENDED_BASELINES:
+                row[f"added_over_{base}"] = rates[base][mode] / rates[name][mode] - 1.0
+            row["target_added"] = EXTENDED_TARGET
+            row["met"] = row["added_over_task_features"] <= EXTENDED_TARGET
+            rows.append(row)
+    return rows
+
+
 def bench_envs() -> list[BenchEnv]:
     """:data:`ENVS` and the env ids that plugins add (``cmg_gym.bench_envs``)."""
     out = list(ENVS)
@@ -204,6 +256,7 @@ def run_benchmarks(quick: bool = False, progress: bool = True) -> dict[str, Any]
     for env_id, scenario in cases:
         figures[env_id, scenario] = _env_figures(env_id, scenario, steps, repeats, quick)
         bar.update()
+    extended = extended_kernel_rows(steps, repeats)
     for n, rate in _reference_rates(steps, repeats, quick).items():
         refs[n] = max(refs[n], rate)
     bar.close()
@@ -247,6 +300,7 @@ def run_benchmarks(quick: bool = False, progress: bool = True) -> dict[str, Any]
         ],
         "envs": rows,
         "resets": resets,
+        "extended_kernel": extended,
         "extra": [],
     }
     for ep in sorted(entry_points(group="cmg_gym.benchmarks"), key=lambda e: e.name):
@@ -337,6 +391,18 @@ def format_report(result: dict[str, Any]) -> str:
             f"  {b['num_envs']:>5} {b['cmg_env_steps_per_s']:>14,.0f} "
             f"{b['cartpole_env_steps_per_s']:>14,.0f} {b['ratio']:>6.2f}x{target}"
         )
+    if result.get("extended_kernel"):
+        lines.append(
+            "CMGSlew-v0, paper: misalignment and gimbal inertia, step time added over the nominal "
+            "env and over task features of the same kind"
+        )
+        for r in result["extended_kernel"]:
+            n = "single" if r["mode"] == "single" else str(r["num_envs"])
+            lines.append(
+                f"  {r['config']:<15} {n:>6} {r['env_steps_per_s']:>13,.0f} "
+                f"{r['added_over_nominal']:>+7.0%} {r['added_over_task_features']:>+7.0%}"
+                f"   (target <= +{r['target_added']:.0%}: {_met(r['met'])})"
+            )
     if result["extra"]:
         lines.append("controllers")
         for e in result["extra"]:

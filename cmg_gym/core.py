@@ -100,7 +100,7 @@ class SlewBatch:
         of shape ``(N,)`` each, or (``single``, N = 1) as scalars: the single env's."""
         cfg = self.config
         task = self.task
-        if single and task is None:
+        if single and (task is None or task.kernel_only):
             return self._step_single(actions)
         steps = self.steps + 1
         np.multiply(steps, cfg.dt, out=self._time)
@@ -173,8 +173,15 @@ class SlewBatch:
 
     def _step_single(self, actions: np.ndarray) -> transition.Outcome:
         """:meth:`step` for one nominal env: the same calls on Python scalars (the single
-        env's hot path, about half the cost of the batched bookkeeping)."""
+        env's hot path, about half the cost of the batched bookkeeping). Task features that
+        act in the kernel alone (:attr:`cmg_gym.tasks.TaskState.kernel_only`) take it too,
+        with their model and gimbal rates: the same calls as their own path makes."""
         cfg = self.config
+        task = self.task
+        model, rates = self._model, K.NO_RATES
+        if task is not None:
+            model = task.model()
+            rates = task.rates() if task.gimbal_dynamics else K.NO_RATES
         k = self.single_steps + 1
         self._time[0] = k * cfg.dt
         # the arrays are this batch's own (shapes fixed at construction), the actions
@@ -184,18 +191,20 @@ class SlewBatch:
             # states (the clipped action is not handed out)
             applied = self._action_spare
             y, obs, terms, reward, terminated = kernel_v1.step(
-                self.x, actions, self.q_target, self._time, self._model, NO_TORQUE,
+                self.x, actions, self.q_target, self._time, model, NO_TORQUE,
                 self.sigma0, self.previous_action, cfg.v1_params, self._x_spare, applied,
-                self._work,
+                self._work, rates,
             )  # fmt: skip
             out = transition.v1_rows_outcome(cfg, terms, reward, terminated, k, single=True)
             self._action_spare, self.previous_action = self.previous_action, applied
         else:
             x_new, y, obs = K.step_checked(
-                self.x, actions, self.q_target, self._time, self._model, NO_TORQUE,
-                self._x_spare,
+                self.x, actions, self.q_target, self._time, model, NO_TORQUE,
+                self._x_spare, rates,
             )  # fmt: skip
             out = transition.outcome(cfg, y[0], k)
+        if task is not None:
+            task.commit(actions, y=y)
         x_new = self._x_spare
         self._x_spare, self.x = self.x, x_new
         self.y, self.obs = y, obs

@@ -258,15 +258,17 @@ def step(
     out: np.ndarray,
     applied: np.ndarray,
     work: tuple[np.ndarray, ...] | None = None,
+    gimbal_rates: np.ndarray = NO_RATES,
 ) -> tuple[np.ndarray, ...]:
     """:func:`cmg_gym.kernel.step_checked` and :func:`rows` in one compiled call, block by
-    block (the nominal envs, whose observation is the truth's): the same bits as the two
+    block (envs whose observation is the truth's: no sensing): the same bits as the two
     calls, one dispatch and one pass over the rows fewer.
 
     The arguments are those of the two (``out``: the new states; ``applied``: the clipped
     actions, written; neither may be an input); ``work``: arrays to reuse for the v0
     observation ``(N, 18)`` float32, ``terms``, ``reward`` and ``terminated`` (for a caller
-    that hands none of them out), else new ones. Returns ``(y, obs, terms, reward,
+    that hands none of them out), else new ones; ``gimbal_rates``: with gimbal dynamics in
+    ``model``, the actual rates ``(N, 4)`` (:func:`cmg_gym.kernel.step`). Returns ``(y, obs, terms, reward,
     terminated)``; ``ValueError`` on a NaN/inf action (``x`` and ``previous`` untouched).
     """
     n = x.shape[0]
@@ -277,8 +279,8 @@ def step(
                 np.empty(n), np.empty(n, dtype=np.bool_))  # fmt: skip
     obs0, terms, reward, terminated = work  # obs0: the kernel's v0 observation
     args = (x, actions, q_target, time, torque, model.substeps, model.phys, model.params,
-            model.axes, model.gimbal, NO_RATES, out, y, obs0, sigma0, previous, p, obs, terms,
-            reward, applied, terminated)  # fmt: skip
+            model.axes, model.gimbal, gimbal_rates, out, y, obs0, sigma0, previous, p, obs,
+            terms, reward, applied, terminated)  # fmt: skip
     chooser = _step_chooser
     if chooser.serial(*args) if n < PARALLEL_MIN_BATCH else chooser.run(n, args, model.substeps):
         raise nonfinite_action_error(actions)

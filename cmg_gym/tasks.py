@@ -16,8 +16,10 @@ Where each acts in a step (:class:`TaskState`, used by both env shells):
    limit and rate noise before the kernel holds them over the interval; a stuck
    gimbal's rate is 0 from its fault time on;
 2. the kernel integrates Eq. (14) with the episode's true inertia, wheel momentum and
-   pyramid angle (its physical rows) and the disturbance torque, held over the
-   interval, evaluated at the interval's start;
+   pyramid angle (its physical rows), the CMGs' tilted axes (misalignment) and the
+   disturbance torque, held over the interval, evaluated at the interval's start; with
+   gimbal inertia the rates of step 1 are the commands of each gimbal motor's rate loop
+   and the actual gimbal rates are integrated with the body;
 3. sensing: the observation's attitude and body rate are the measured ones (truth
    plus a per-episode bias and white noise); rewards, success and ``info`` keep the
    truth.
@@ -333,6 +335,7 @@ class TaskState:
         model = config.kernel_model
         self.phys = np.repeat(model.phys, n, axis=0) if self.uncertainty else None
         self._model = None
+        self._info: dict[str, Any] | None = None
         if self.uncertainty:
             self.inertia = np.repeat(config.spacecraft.inertia[None], n, axis=0)
             self.wheel_momentum = np.full(n, config.cluster.wheel_momentum)
@@ -377,7 +380,7 @@ class TaskState:
         over the batch (row by row the same operations, so the same bits)."""
         cfg = self.config
         steps = cfg.max_steps
-        self._model = None
+        self._model = self._info = None
         gens = [rngs[i] for i in idx]
         u = self.uncertainty
         if u:
@@ -558,8 +561,29 @@ class TaskState:
         om[:, L.OBS.omega] = np.clip(w, -bound, bound)
         return ym, om
 
+    @property
+    def kernel_only(self) -> bool:
+        """True when every active feature acts in the kernel alone (the drawn model,
+        misalignment, gimbal dynamics without command shaping): a step is then the
+        nominal one with this model, and the single env takes its fast path."""
+        a = self.actuator
+        return (
+            self.sensing is None
+            and self.disturbance is None
+            and self.fault is None
+            and (a is None or not a.shapes_command)
+        )
+
     def info(self, idx: Any = slice(None)) -> dict[str, Any]:
         """What was drawn for envs ``idx`` (``info["task"]``), as new arrays."""
+        if isinstance(idx, slice) and idx == slice(None):
+            # every env (the single env asks each step): computed once per draw, copied
+            if self._info is None:
+                self._info = self._drawn(idx)
+            return {k: v.copy() for k, v in self._info.items()}
+        return self._drawn(idx)
+
+    def _drawn(self, idx: Any) -> dict[str, Any]:
         out: dict[str, Any] = {}
         if self.uncertainty:
             out["inertia"] = self.inertia[idx].copy()

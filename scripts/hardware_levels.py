@@ -23,8 +23,11 @@ LEVELS: dict[str, dict[str, Any]] = {
     "misalignment 0.5 deg": {"model_uncertainty": {"misalignment_deg": 0.5}},
     "misalignment 1 deg": {"model_uncertainty": {"misalignment_deg": 1.0}},
     "misalignment 2 deg": {"model_uncertainty": {"misalignment_deg": 2.0}},
+    "misalignment 5 deg": {"model_uncertainty": {"misalignment_deg": 5.0}},
     "gimbal 0.5 kg m^2, 30 N m": {"actuator": {"gimbal_inertia": 0.5, "max_gimbal_torque": 30.0}},
     "gimbal 0.5 kg m^2, 10 N m": {"actuator": {"gimbal_inertia": 0.5, "max_gimbal_torque": 10.0}},
+    "gimbal 0.5 kg m^2, 5 N m": {"actuator": {"gimbal_inertia": 0.5, "max_gimbal_torque": 5.0}},
+    "gimbal 0.5 kg m^2, 2 N m": {"actuator": {"gimbal_inertia": 0.5, "max_gimbal_torque": 2.0}},
 }
 
 

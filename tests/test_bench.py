@@ -97,3 +97,26 @@ def test_report_marks_each_target_met_or_not() -> None:
     text = bench.format_report(flipped)
     assert "1.40x   (target >= 1.5x: NOT met)" in text
     assert "0.90x   (target >= 0.8x: met)" in text
+
+
+def test_extended_kernel_rows_are_measured_and_reported_against_their_target() -> None:
+    rows = bench.extended_kernel_rows(steps=200, repeats=1)
+    assert [(r["config"], r["mode"]) for r in rows] == [
+        (c, m) for c in bench.EXTENDED_KERNEL for m in ("single", "batched")
+    ]
+    for r in rows:
+        assert r["env_steps_per_s"] > 0 and r["added_over_nominal"] > -1.0
+        assert r["met"] == (r["added_over_task_features"] <= bench.EXTENDED_TARGET)
+    result = copy.deepcopy(RESULT)
+    result["extended_kernel"] = [
+        {"config": "both", "mode": "single", "num_envs": 1, "env_steps_per_s": 5e4,
+         "added_over_nominal": 1.2, "added_over_task_features": 0.1, "target_added": 0.3,
+         "met": True},
+        {"config": "both", "mode": "batched", "num_envs": 1024, "env_steps_per_s": 3e5,
+         "added_over_nominal": 9.0, "added_over_task_features": 7.5, "target_added": 0.3,
+         "met": False},
+    ]  # fmt: skip
+    lines = bench.format_report(result).splitlines()
+    both = [x for x in lines if x.strip().startswith("both")]
+    assert both[0].endswith("+120%    +10%   (target <= +30%: met)")
+    assert both[1].endswith("+900%   +750%   (target <= +30%: NOT met)")

@@ -217,13 +217,17 @@ def test_gimbal_dynamics_conserve_the_total_momentum_with_the_gimbals_own() -> N
     assert np.abs(limited - unlimited).max() > 0.1  # the limit does act
 
 
+@pytest.mark.parametrize("lag", [0.0, 0.2])
 @pytest.mark.parametrize("env_id", ["CMGSlew-v0", "CMGSlew-v1"])
-def test_misalignment_and_gimbal_dynamics_batched_equal_single(env_id: str) -> None:
+def test_misalignment_and_gimbal_dynamics_batched_equal_single(env_id: str, lag: float) -> None:
+    """Without a lag the single env takes the nominal fast path with the drawn model (the
+    features act in the kernel alone), the batched env the task features' path: the same
+    bits either way."""
     kwargs = {
         "scenario": "paper_yaw_offset",
         "horizon": 8.0,
         "model_uncertainty": {"inertia": 0.2, "misalignment_deg": 1.0},
-        "actuator": {"gimbal_inertia": 0.5, "max_gimbal_torque": 15.0, "lag_time_constant": 0.2},
+        "actuator": {"gimbal_inertia": 0.5, "max_gimbal_torque": 15.0, "lag_time_constant": lag},
     }
     n, rng = 3, np.random.default_rng(0)
     envs = gym.make_vec(env_id, num_envs=n, **kwargs)

@@ -410,7 +410,8 @@ def test_fused_v1_step_is_the_kernel_then_the_v1_rows_bit_for_bit() -> None:
     obs_ref, out_ref, applied_ref = transition.v1_step(
         cfg, y_ref, obs0, sigma0, action, previous, np.zeros(n, dtype=np.int64)
     )
-    args = (x, action, qt, time, K.NO_TORQUE, model.substeps, model.phys, model.params)
+    args = (x, action, qt, time, K.NO_TORQUE, model.substeps, model.phys, model.params,
+            model.axes, model.gimbal, K.NO_RATES)  # fmt: skip
     for variant in (kernel_v1._step_chooser.serial, kernel_v1._step_chooser.parallel):
         x_new, applied = np.empty_like(x), np.empty((n, 4))
         out = (np.empty((n, 32)), np.empty((n, 18), np.float32), sigma0, previous, cfg.v1_params,
