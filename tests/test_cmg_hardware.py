@@ -6,7 +6,9 @@ momentum with the gimbals' own); bad values are refused naming the field and its
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -59,25 +61,25 @@ def _run(env: gym.Env, actions: np.ndarray, seed: int = 0, options: dict | None 
 # -- off: the nominal env ----------------------------------------------------------------
 
 
-@pytest.mark.parametrize(
-    ("off", "base"),
-    [
-        ({"model_uncertainty": {"inertia": 0.2, "misalignment_deg": 0.0}},
-         {"model_uncertainty": {"inertia": 0.2}}),
-        ({"actuator": {"lag_time_constant": 0.3, "gimbal_inertia": 0.0, "max_gimbal_torque": 0.0,
-                       "rate_loop_bandwidth": 7.0}},
-         {"actuator": {"lag_time_constant": 0.3}}),
-        ({"actuator": {"gimbal_inertia": 0.0}, "model_uncertainty": {"misalignment_deg": 0.0}}, {}),
-    ],
-)  # fmt: skip
-def test_zero_misalignment_and_gimbal_inertia_are_the_env_without_them_bit_for_bit(
-    off: dict, base: dict
+RECORDED_ENVS = json.loads((Path(__file__).parent / "data" / "env_digest.json").read_text())
+ZERO_FIELDS = {
+    "model_uncertainty": {"misalignment_deg": 0.0},
+    "actuator": {"gimbal_inertia": 0.0, "max_gimbal_torque": 0.0, "rate_loop_bandwidth": 7.0},
+}
+
+
+@pytest.mark.parametrize("feature", sorted(ZERO_FIELDS))
+@pytest.mark.parametrize("env_id", ["CMGSlew-v0", "CMGSlew-v1"])
+def test_zero_misalignment_and_gimbal_inertia_keep_the_recorded_digests(
+    env_id: str, feature: str
 ) -> None:
-    kwargs, nominal = {"scenario": "random", **off}, {"scenario": "random", **base}
-    assert v0_digest.single_digest(kwargs) == v0_digest.single_digest(nominal)
-    assert v0_digest.vector_digest(kwargs, "NextStep") == v0_digest.vector_digest(
-        nominal, "NextStep"
-    )
+    """The recorded task-feature cases (commit 90792fe, before these fields existed) with
+    the new fields added at zero: the same trajectories, bit for bit."""
+    case = f"feature_{feature}"
+    kwargs = dict(v0_digest.ENV_CASES[env_id][case])
+    kwargs[feature] = {**kwargs[feature], **ZERO_FIELDS[feature]}
+    got = v0_digest.case_digests(env_id, case, kwargs)
+    assert got == {key: RECORDED_ENVS[key] for key in got}
 
 
 # -- misalignment -----------------------------------------------------------------------
