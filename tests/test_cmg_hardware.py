@@ -298,3 +298,43 @@ def test_bad_misalignment_inertia_or_torque_limit_is_refused_naming_field_and_bo
         gym.make("CMGSlew-v0", **kwargs)
     with pytest.raises(ValueError, match=match):
         gym.make_vec("CMGSlew-v0", num_envs=2, **kwargs)
+
+
+def test_gimbal_dynamics_with_misalignment_match_an_independent_integration() -> None:
+    """The env's kernel against scipy's DOP853 on the equations written here from scratch
+    (tilted axes from scipy's rotations, Eq. 3 by hand): body, rotors and gimbals of 0.5
+    kg m^2 with the rate loop, commands held over each 0.1 s interval."""
+    from scipy.integrate import solve_ivp
+
+    j, k, dt = 0.5, 4.0, 0.1
+    # 8 substeps: RK4's own error (4th order, measured 17x per halving) below the bounds
+    env = gym.make("CMGSlew-v0", dt=dt, substeps=8, model_uncertainty={"misalignment_deg": 3.0},
+                   actuator={"gimbal_inertia": j, "rate_loop_bandwidth": k}).unwrapped  # fmt: skip
+    _, info = env.reset(seed=1)
+    rot = Rotation.from_rotvec(np.radians(info["task"]["misalignment_deg"])).as_matrix()
+    u0, du0 = _paper_columns(np.zeros(4))
+    ks = np.einsum("iab,bi->ai", rot, du0)  # sin coefficient: the derivative at sigma = 0
+    kc = np.einsum("iab,bi->ai", rot, u0)  # cos coefficient: the momentum at sigma = 0
+    g = np.cross(kc, ks, axis=0)
+    inertia = Spacecraft().inertia
+    eff_inv = np.linalg.inv(inertia - j * g @ g.T)
+
+    def rhs(_t: float, y: np.ndarray, r: np.ndarray) -> np.ndarray:
+        q, w, s, v = y[:4], y[4:7], y[7:11], y[11:]
+        u = ks * np.sin(s) + kc * np.cos(s)
+        du = ks * np.cos(s) - kc * np.sin(s)
+        force = j * k * (r - v)  # unsaturated: motor plus load
+        body = inertia @ w + H * u.sum(axis=1) + j * g @ v
+        w_dot = eff_inv @ (-np.cross(w, body) - H * du @ v - g @ force)
+        return np.concatenate([physics.quaternion_rate(q, w), w_dot, v, force / j - g.T @ w_dot])
+
+    y = np.concatenate([info["quaternion"], info["omega"], info["gimbal_angles"], np.zeros(4)])
+    rng = np.random.default_rng(7)
+    for a in rng.uniform(-0.3, 0.3, (40, 4)).astype(np.float32):
+        *_, info = env.step(a)
+        r = 2.0 * a.astype(np.float64)
+        y = solve_ivp(rhs, (0.0, dt), y, args=(r,), rtol=1e-11, atol=1e-13).y[:, -1]
+    np.testing.assert_allclose(info["gimbal_angles"], y[7:11], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(info["gimbal_rates"], y[11:], rtol=0, atol=4e-8)
+    np.testing.assert_allclose(info["omega"], y[4:7], rtol=0, atol=3e-10)
+    assert np.abs(np.abs(info["quaternion"] @ y[:4]) - 1.0) < 1e-12
