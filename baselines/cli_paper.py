@@ -49,10 +49,42 @@ def register_optimize(subparsers: Any) -> None:
     )
     p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
     p.add_argument("--save", metavar="PATH", help="write the solution file (JSON)")
+    t = p.add_argument_group(
+        "minimum time (baselines.min_time, needs the optimal extra)",
+        "the least-time rest-to-rest slew with the full dynamics (Eqs. 12, 14), gimbal "
+        "rates piecewise constant on N intervals, m >= --m-min; replayed in the env",
+    )
+    t.add_argument("--min-time", action="store_true", help="plan the minimum-time slew")
+    t.add_argument("--m-min", type=float, default=0.0, help="path constraint m >= this (default 0)")
+    t.add_argument(
+        "--fixed-gimbal-end",
+        action="store_true",
+        help="end with the gimbals at their initial angles (default: free end angles)",
+    )
+    t.add_argument(
+        "--maneuver-time",
+        type=float,
+        default=None,
+        metavar="T_S",
+        help="instead of the least time, the plan of T_S s with the best margin (max min m)",
+    )
+    t.add_argument("--intervals", type=int, default=100, help="control intervals N")
+    t.add_argument("--substeps", type=int, default=2, help="RK4 steps per interval")
+    t.add_argument(
+        "--max-gimbal-acceleration",
+        type=float,
+        default=None,
+        help="gimbal acceleration limit (rad/s^2), as the env's actuator applies it",
+    )
+    t.add_argument(
+        "--env-id", default="CMGSlew-v1", help="env the plan is replayed in (CMGSlew-v0/v1)"
+    )
     p.set_defaults(func=_optimize)
 
 
 def _optimize(args: argparse.Namespace) -> int:
+    if args.min_time:
+        return _optimize_min_time(args)
     from baselines.open_loop import PAPER_STARTS, OpenLoopProblem, optimize
     from cmg_gym.params import Maneuver
 
@@ -92,6 +124,66 @@ def _optimize(args: argparse.Namespace) -> int:
     if args.json:
         write_json(args.json, summary)
     return 0
+
+
+def _optimize_min_time(args: argparse.Namespace) -> int:
+    from baselines.min_time import MinTimeProblem, max_margin, min_time, replay
+
+    if args.env_id not in ("CMGSlew-v0", "CMGSlew-v1"):
+        raise ValueError(f"--env-id: expected CMGSlew-v0 or CMGSlew-v1, got {args.env_id!r}")
+    for flag, value in (
+        ("--final-time-bounds", args.final_time_bounds),
+        ("--min-measure", args.min_measure),
+        ("--rate-limit", args.rate_limit),
+    ):
+        if value is not None:
+            raise ValueError(f"{flag}: not used with --min-time (see --m-min, --maneuver-time)")
+    problem = MinTimeProblem.paper(
+        yaw_offset=math.radians(args.yaw_offset_deg),
+        min_measure=args.m_min,
+        final_gimbal_angles=np.zeros(4) if args.fixed_gimbal_end else None,
+        max_gimbal_acceleration=args.max_gimbal_acceleration,
+        intervals=args.intervals,
+        substeps=args.substeps,
+    )
+    if args.maneuver_time is not None:
+        sol = max_margin(problem, args.maneuver_time)
+    else:
+        sol = min_time(problem)
+    summary = sol.summary()
+    summary["yaw_offset_deg"] = args.yaw_offset_deg
+    summary["replay"] = replay(sol, args.env_id)
+    r = summary["replay"]
+    what = "best margin in the given time" if args.maneuver_time is not None else "minimum time"
+    print(
+        f"maneuver: {args.maneuver} (yaw offset {args.yaw_offset_deg:g} deg), {what}, "
+        f"m >= {args.m_min:g}, gimbal end {'fixed' if args.fixed_gimbal_end else 'free'}"
+    )
+    print(f"  final time               {summary['final_time_s']:.3f} s")
+    print(
+        f"  grid                     {summary['intervals']} intervals of "
+        f"{summary['dt_s']:.4f} s, {summary['substeps']} RK4 substeps"
+    )
+    print(f"  min singularity measure  {summary['min_singularity_measure']:.6f}")
+    print(f"  max gimbal rate          {summary['max_gimbal_rate_deg_per_s']:.4f} deg/s")
+    print(
+        "  final gimbal angles      "
+        + ", ".join(f"{a:.4f}" for a in summary["final_gimbal_angles_deg"])
+        + " deg"
+    )
+    print(
+        f"  replayed in {r['env_id']}     error {r['attitude_error_deg']:.3g} deg, "
+        f"body rate {r['body_rate']:.3g} rad/s"
+    )
+    print(
+        f"  IPOPT                    {summary['status']}, {summary['iterations']} iterations, "
+        f"{summary['wall_time_s']:.2f} s"
+    )
+    if args.save:
+        print(f"solution written to {sol.save(args.save)}")
+    if args.json:
+        write_json(args.json, summary)
+    return 0 if summary["success"] else 1
 
 
 def solution_summary(sol: Any) -> dict[str, Any]:

@@ -32,10 +32,14 @@ is solved.
 
 from __future__ import annotations
 
+import argparse
+import datetime as _dt
 import functools
 import json
 import math
 import os
+import platform
+import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -644,9 +648,14 @@ def _guess_from(problem: MinTimeProblem, initial: Any, final_time: float | None)
         return paper_guess(problem, final_time)
     if isinstance(initial, MinTimeSolution):
         t = initial.final_time if final_time is None else final_time
-        rates = _resample(initial, problem.intervals)
-        if problem.max_gimbal_acceleration is None:
-            rates = rates * initial.final_time / t
+        if t >= initial.final_time:
+            # the plan, then rest: still a plan that reaches the target (up to the
+            # resampling onto this grid), with the plan's margin
+            times = (np.arange(problem.intervals) + 0.5) / problem.intervals * t
+            rates = initial.gimbal_rates(times)
+        else:
+            # squeezed in time: it turns less than it should (see paper_guess)
+            rates = _resample(initial, problem.intervals) * initial.final_time / t
         return _Guess(np.clip(rates, -problem.rate_limit, problem.rate_limit), t)
     raise ValueError(f"initial: expected a MinTimeSolution or None, got {type(initial)}")
 
@@ -820,7 +829,9 @@ def _optimize(
                 _resample(MinTimeSolution(coarse, rates, t_final), problem.intervals), t_final
             )
     extra = np.zeros((0, 2))
-    warm = initial is not None or bool(stages)
+    # a converged neighbour on a coarser grid: start close to it (a given initial plan
+    # solved another problem, and may be infeasible for this one: a cold start)
+    warm = bool(stages)
     while True:
         stats, rates, t_final, z = _solve(problem, guess, fixed_time, extra, warm)
         sol = MinTimeSolution(problem, rates, t_final, objective)
@@ -941,3 +952,188 @@ def replay(
         return out
     finally:
         env.close()
+
+
+# ---------------------------------------------------------------------------
+# The agile family's limits: python -m baselines.min_time limits
+# ---------------------------------------------------------------------------
+
+LIMIT_MEASURES = (0.64, 0.3, 0.1, 0.0)
+"""Margins of the least-time table: the paper's 0.64 down to none (solved in this order)."""
+LIMIT_YAW_OFFSETS_DEG = (-40.0, 40.0)
+"""Yaw-offset starts (the paper_yaw_offset scenario's extremes; 0 is the paper's slew)."""
+REPLAY_ATTITUDE_DEG = 0.01
+REPLAY_RATE = 1e-4
+"""A plan counts when the env, replaying it, ends within these of the target at rest."""
+
+
+def _row(sol: MinTimeSolution, env_id: str) -> dict[str, Any]:
+    r = replay(sol, env_id)
+    d = sol.diagnostics
+    return {
+        "final_time_s": sol.final_time,
+        "min_singularity_measure": sol.min_singularity_measure(),
+        "final_gimbal_angles_deg": np.degrees(sol.gimbal_nodes[-1]).tolist(),
+        "replay_attitude_error_deg": r["attitude_error_deg"],
+        "replay_body_rate": r["body_rate"],
+        "reaches_target": bool(
+            d["success"]
+            and r["attitude_error_deg"] <= REPLAY_ATTITUDE_DEG
+            and r["body_rate"] <= REPLAY_RATE
+        ),
+        "status": d["status"],
+        "iterations": d["iterations"],
+        "wall_time_s": d["wall_time_s"],
+    }
+
+
+def compute_limits(
+    intervals: int = 100, substeps: int = 2, env_id: str = "CMGSlew-v1", log: Any = print
+) -> dict[str, Any]:
+    """The least time of the paper's slew for each of :data:`LIMIT_MEASURES` and from the
+    :data:`LIMIT_YAW_OFFSETS_DEG` starts (m >= 0), and for each ``agile`` level's
+    maneuver time the best margin any plan keeps (gimbal end angles free, rates
+    bounded by the cluster's 2 rad/s), each plan replayed in ``env_id``.
+
+    The margins are solved tight to loose, each from the tighter plan (feasible for
+    it); each level from the plan of the largest margin that finishes within it,
+    followed by rest (feasible too). A level below the least time at m >= 0 has no plan.
+    """
+    from baselines.families import FAMILIES
+
+    grid = {"intervals": intervals, "substeps": substeps}
+    load = [os.getloadavg()[0]] if hasattr(os, "getloadavg") else []
+    t0 = time.perf_counter()
+    margins, previous = [], None
+    for m in LIMIT_MEASURES:
+        sol = min_time(MinTimeProblem.paper(min_measure=m, **grid), initial=previous)
+        row = {"min_measure": m, **_row(sol, env_id)}
+        log(
+            f"m >= {m:g}: {row['final_time_s']:.3f} s ({row['status']}, {row['wall_time_s']:.1f} s)"
+        )
+        margins.append(row)
+        if row["reaches_target"]:
+            previous = sol
+            margins[-1]["_plan"] = sol
+    offsets = []
+    for yaw in LIMIT_YAW_OFFSETS_DEG:
+        sol = min_time(MinTimeProblem.paper(yaw_offset=math.radians(yaw), **grid))
+        row = {"yaw_offset_deg": yaw, "min_measure": 0.0, **_row(sol, env_id)}
+        log(f"yaw {yaw:+g} deg: {row['final_time_s']:.3f} s ({row['status']})")
+        offsets.append(row)
+    plans = [r for r in margins if "_plan" in r]
+    fastest = min((r["final_time_s"] for r in plans), default=math.inf)
+    levels = []
+    for t in FAMILIES["agile"].levels:
+        within = [r for r in plans if r["final_time_s"] <= t]
+        if not within:
+            levels.append(
+                {"maneuver_time_s": t, "feasible": False, "best_margin": None,
+                 "reason": f"below the least time at m >= 0 ({fastest:.3f} s)"}
+            )  # fmt: skip
+            log(f"T = {t:g} s: infeasible")
+            continue
+        start = max(within, key=lambda r: r["min_measure"])["_plan"]
+        sol = max_margin(MinTimeProblem.paper(**grid), t, initial=start)
+        row = _row(sol, env_id)
+        feasible = row["reaches_target"] and row["min_singularity_measure"] > 0.0
+        levels.append(
+            {"maneuver_time_s": t, "feasible": feasible,
+             "best_margin": row["min_singularity_measure"], **row}
+        )  # fmt: skip
+        log(f"T = {t:g} s: best margin {row['min_singularity_measure']:.4f} ({row['status']})")
+    for r in margins:
+        r.pop("_plan", None)
+    if hasattr(os, "getloadavg"):
+        load.append(os.getloadavg()[0])
+    return {
+        "format": "cmg-gym agile limits",
+        "version": 1,
+        "maneuver": "paper: (0, -30, 0) deg -> (150, -30, 0) deg, 3-2-1, gimbals from 0, at rest",
+        "gimbal_end": "free",
+        "rate_limit": CMGCluster().max_gimbal_rate,
+        "min_time": margins,
+        "yaw_offsets": offsets,
+        "agile_levels": levels,
+        "provenance": {
+            "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+            "command": "python -m baselines.min_time limits --json PATH",
+            "machine": platform.platform(),
+            "processor": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(),
+            "load_average_1min": load,
+            "python": platform.python_version(),
+            "casadi": _casadi().__version__,
+            "transcription": (
+                f"multiple shooting, {intervals} intervals of piecewise-constant gimbal rates, "
+                f"{substeps} RK4 substeps each, margin checked at {MinTimeProblem.paper().check_points}"
+                " points per interval with a curvature back-off"
+            ),
+            "ipopt_options": dict(IPOPT_OPTIONS),
+            "replay_env": env_id,
+            "total_wall_time_s": time.perf_counter() - t0,
+        },
+    }
+
+
+def limits_markdown(data: dict[str, Any]) -> str:
+    """The limits JSON of :func:`compute_limits` as Markdown tables for BENCHMARK.md."""
+
+    def fmt(v: float | None, spec: str) -> str:
+        return "-" if v is None else format(v, spec)
+
+    lines = [
+        "| start | margin m >= | least time (s) | reached (env replay) |",
+        "|---|---|---|---|",
+    ]
+    for r in data["min_time"]:
+        ok = "yes" if r["reaches_target"] else f"no ({r['status']})"
+        lines.append(f"| paper | {r['min_measure']:g} | {r['final_time_s']:.2f} | {ok} |")
+    for r in data["yaw_offsets"]:
+        ok = "yes" if r["reaches_target"] else f"no ({r['status']})"
+        lines.append(
+            f"| yaw offset {r['yaw_offset_deg']:+g} deg | {r['min_measure']:g} | "
+            f"{r['final_time_s']:.2f} | {ok} |"
+        )
+    lines += [
+        "",
+        "| agile maneuver time T (s) | feasible | best margin (max over plans of min m) |",
+        "|---|---|---|",
+    ]
+    for r in data["agile_levels"]:
+        lines.append(
+            f"| {r['maneuver_time_s']:g} | {'yes' if r['feasible'] else 'no'} | "
+            f"{fmt(r['best_margin'], '.3f')} |"
+        )
+    p = data["provenance"]
+    lines += [
+        "",
+        f"Gimbal end angles free, rates <= {data['rate_limit']:g} rad/s; {p['transcription']}; "
+        f"each plan replayed in {p['replay_env']}. Computed {p['date']} on {p['machine']} "
+        f"({p['cpu_count']} cores, load {', '.join(f'{x:.1f}' for x in p['load_average_1min'])}) "
+        f"by `{p['command']}` in {p['total_wall_time_s']:.0f} s.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m baselines.min_time limits [--json PATH] [--intervals N] [--substeps S]``."""
+    parser = argparse.ArgumentParser(prog="python -m baselines.min_time")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("limits", help="the agile family's physical limits (least times, margins)")
+    p.add_argument("--json", metavar="PATH", help="write the limits as JSON")
+    p.add_argument("--intervals", type=int, default=100, help="control intervals N")
+    p.add_argument("--substeps", type=int, default=2, help="RK4 steps per interval")
+    p.add_argument("--env-id", default="CMGSlew-v1", help="env the plans are replayed in")
+    args = parser.parse_args(argv)
+    data = compute_limits(args.intervals, args.substeps, args.env_id)
+    print(limits_markdown(data))
+    if args.json:
+        from cmg_gym.io import write_json
+
+        print(f"limits written to {write_json(args.json, data)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

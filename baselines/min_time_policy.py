@@ -1,0 +1,110 @@
+"""``MinTimePolicy``: the paper's tracking controller on a plan of the physical limit.
+
+For a maneuver time T the policy tracks the plan of :func:`baselines.min_time.max_margin`
+(the full dynamics, Eqs. 12 and 14; piecewise-constant gimbal rates) by the Eq. (18)
+law with the Eq. (19) null motion toward the plan's gimbal angles, exactly as
+:class:`baselines.reference.ReferencePolicy` tracks the paper's polynomial plan (it
+is that class, given this plan).
+
+Which plan "the minimum-time plan for a maneuver time" is: the one that finishes in
+T with the largest smallest singularity measure ``m*(T)``. It is also the
+minimum-time plan for the margin ``m*(T)`` (the least time is increasing in the
+margin, so the least time at ``m*(T)`` is T), so the two readings meet on the
+frontier; but the max-margin plan is defined for every feasible T, while a
+minimum-time plan for an arbitrary margin would finish early and rest, and it leaves
+the tracking law the most torque authority for its corrections (m far from 0). If
+T is below the least time at any margin, no plan exists and construction raises.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Any
+
+from baselines.min_time import MinTimeProblem, MinTimeSolution, max_margin, min_time
+from baselines.reference import PAPER_SCENARIOS, ReferencePolicy
+from cmg_gym.config import SlewConfig
+from cmg_gym.params import CMGCluster, Spacecraft, real_number
+
+
+@functools.lru_cache(maxsize=16)
+def _plan(
+    maneuver_time: float, spacecraft: Spacecraft, cluster: CMGCluster, intervals: int
+) -> MinTimeSolution:
+    problem = MinTimeProblem.paper(spacecraft=spacecraft, cluster=cluster, intervals=intervals)
+    # From the least-time plan (the frontier's end at m = 0) to the plan of T: a
+    # continuation that starts inside the feasible set, where the paper's plan
+    # stretched to T would start far outside it for short T.
+    fastest = min_time(problem)
+    if not fastest.diagnostics["success"]:
+        raise RuntimeError(
+            f"MinTimePolicy: the least-time solve failed ({fastest.diagnostics['status']})"
+        )
+    if maneuver_time < fastest.final_time:
+        raise ValueError(
+            f"maneuver_time: {maneuver_time:g} s is below the least time of the paper's slew, "
+            f"{fastest.final_time:.3f} s on {intervals} intervals: no plan exists"
+        )
+    plan = max_margin(problem, maneuver_time, initial=fastest)
+    if not plan.diagnostics["success"]:
+        raise RuntimeError(
+            f"MinTimePolicy: the max-margin solve for {maneuver_time:g} s failed "
+            f"({plan.diagnostics['status']})"
+        )
+    return plan
+
+
+def min_time_plan(
+    maneuver_time: float,
+    spacecraft: Spacecraft | None = None,
+    cluster: CMGCluster | None = None,
+    intervals: int = 100,
+) -> MinTimeSolution:
+    """The max-margin plan of the paper's slew in ``maneuver_time`` s (cached per model)."""
+    t = real_number(maneuver_time, "maneuver_time")
+    if not t > 0:
+        raise ValueError(f"maneuver_time: must be > 0 s, got {maneuver_time!r}")
+    return _plan(t, spacecraft or Spacecraft(), cluster or CMGCluster(), intervals)
+
+
+class MinTimePolicy(ReferencePolicy):
+    """The Eq. (18) tracking law with Eq. (19) null motion about the max-margin plan of a
+    maneuver time (module docstring). Build it with :meth:`for_maneuver_time`."""
+
+    @classmethod
+    def for_maneuver_time(
+        cls,
+        config: SlewConfig,
+        maneuver_time: float,
+        solution: MinTimeSolution | None = None,
+        intervals: int = 100,
+        **kwargs: Any,
+    ) -> MinTimePolicy:
+        """The policy for envs built with ``config`` (the paper's slew, as on ``agile``)
+        to finish in ``maneuver_time`` s; ``solution`` overrides the plan (e.g. a loaded
+        one). ``kwargs`` go to :class:`ReferencePolicy` (gains, ``hold_midpoint``)."""
+        if config.scenario not in PAPER_SCENARIOS:
+            raise ValueError(
+                f"config: MinTimePolicy plans the paper's slew (scenarios {PAPER_SCENARIOS}), "
+                f"got scenario {config.scenario!r}"
+            )
+        t = real_number(maneuver_time, "maneuver_time")
+        if not t > 0:
+            raise ValueError(f"maneuver_time: must be > 0 s, got {maneuver_time!r}")
+        if solution is None:
+            solution = min_time_plan(t, config.spacecraft, config.cluster, intervals)
+        elif not math.isclose(solution.final_time, t, rel_tol=1e-9):
+            raise ValueError(
+                f"solution: planned for {solution.final_time:g} s, not maneuver_time = {t:g} s"
+            )
+        return cls(
+            config.spacecraft,
+            config.cluster,
+            config.dt,
+            config.horizon,
+            solution=solution,  # type: ignore[arg-type]  (the plan interface ReferencePolicy reads)
+            null_motion=True,
+            maneuver_time=t,
+            **kwargs,
+        )

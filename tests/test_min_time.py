@@ -1,0 +1,200 @@
+"""The minimum-time planner (issue 27): its plans checked by independent integration
+(scipy's adaptive RK45 of Eqs. 12/14, not the plan's RK4) and by replay in the env.
+
+Run time: the fast tests solve the paper's slew on a coarse grid (24 intervals of
+~1.4 s, no coarse stage), a few seconds each; the default 100-interval grid of the
+targets is in the ``slow`` tests.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+pytest.importorskip("casadi")
+
+from baselines.min_time import (  # noqa: E402
+    MinTimeProblem,
+    MinTimeSolution,
+    max_margin,
+    measure_upper_bound,
+    min_time,
+    replay,
+)
+from cmg_gym import physics  # noqa: E402
+from cmg_gym.params import CMGCluster  # noqa: E402
+
+COARSE = {"intervals": 24, "substeps": 6, "check_points": 4}
+
+
+@pytest.fixture(scope="module")
+def plan() -> MinTimeSolution:
+    """The paper's slew in least time with m >= 0.3, on the coarse grid."""
+    return min_time(MinTimeProblem.paper(min_measure=0.3, **COARSE))
+
+
+def _integrate(sol: MinTimeSolution, per_interval: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    """Times and states ``[q, omega, sigma]`` on a fine grid: Eqs. (12) and (14) with the
+    rates held over each interval, by solve_ivp interval after interval."""
+    p = sol.problem
+    sc = p.spacecraft
+
+    def rhs(t: float, y: np.ndarray, u: np.ndarray) -> np.ndarray:
+        q, w, sigma = y[:4], y[4:7], y[7:]
+        h = physics.cmg_momentum(sigma, p.cluster)
+        torque = physics.cmg_jacobian(sigma, p.cluster) @ u
+        w_dot = physics.body_acceleration(w, h, torque, sc.inertia, sc.inertia_inv)
+        return np.concatenate([physics.quaternion_rate(q, w), w_dot, u])
+
+    y = np.concatenate([p.initial_attitude, p.initial_omega, p.initial_gimbal_angles])
+    times, states = [], []
+    for k, u in enumerate(sol.rates):
+        t0, t1 = k * sol.dt, (k + 1) * sol.dt
+        grid = np.linspace(t0, t1, per_interval + 1)
+        out = solve_ivp(rhs, (t0, t1), y, t_eval=grid, args=(u,), rtol=1e-11, atol=1e-12)
+        assert out.success
+        times.append(out.t[:-1])
+        states.append(out.y.T[:-1])
+        y = out.y[:, -1]
+    times.append([sol.final_time])
+    states.append(y[None])
+    return np.concatenate(times), np.concatenate(states)
+
+
+def test_rates_and_margin_hold_at_and_between_nodes(plan: MinTimeSolution) -> None:
+    p = plan.problem
+    assert plan.diagnostics["success"]
+    # the rate bound, at every interval (the rates are held in between)
+    assert np.abs(plan.rates).max() <= p.rate_limit * (1.0 + 1e-12)
+    t, y = _integrate(plan)
+    # the gimbal angles of the independent integration are the plan's, nodes included
+    np.testing.assert_allclose(y[:, 7:], plan.gimbal_angles(t), atol=1e-8)
+    m = physics.singularity_measure(y[:, 7:], p.cluster.pyramid_angle)
+    assert m.min() >= p.min_measure - 1e-9, f"m dips to {m.min()} between the nodes"
+    # the margin binds somewhere: the plan is not slack
+    assert m.min() < p.min_measure + 0.01
+    # the true dynamics reach the target near rest: the RK4 grid's error is small
+    q_end = y[-1, :4] / np.linalg.norm(y[-1, :4])
+    assert math.degrees(physics.attitude_error_angle(q_end, p.target_attitude)) < 0.05
+    assert np.linalg.norm(y[-1, 4:7]) < 1e-4
+
+
+def test_replay_in_the_env_reaches_the_target_at_rest(plan: MinTimeSolution) -> None:
+    for env_id in ("CMGSlew-v0", "CMGSlew-v1"):
+        r = replay(plan, env_id, settle=10.0)
+        assert r["steps"] == plan.rates.shape[0]
+        assert r["time_s"] == pytest.approx(plan.final_time, abs=1e-9)
+        assert r["attitude_error_deg"] < 0.01
+        assert r["body_rate"] < 1e-4
+        # at rest: holding the gimbals still keeps it there
+        assert r["settled_attitude_error_deg"] < 0.01
+        assert r["min_singularity_measure"] >= plan.problem.min_measure - 1e-9
+
+
+def test_tightening_the_margin_never_shortens_the_time(plan: MinTimeSolution) -> None:
+    # Each looser problem starts from the tighter plan, which is feasible for it: a
+    # looser bound must give a time no longer.
+    tight = min_time(replace(plan.problem, min_measure=0.5), initial=plan)
+    assert tight.diagnostics["success"]
+    loose = min_time(replace(plan.problem, min_measure=0.1), initial=plan)
+    assert loose.diagnostics["success"]
+    assert loose.final_time <= plan.final_time + 1e-6 <= tight.final_time + 2e-6
+    assert tight.min_singularity_measure() >= 0.5 - 1e-9
+    assert loose.final_time < tight.final_time - 1.0
+
+
+def test_acceleration_limit_is_the_envs(plan: MinTimeSolution) -> None:
+    a = 0.5
+    sol = min_time(replace(plan.problem, max_gimbal_acceleration=a), initial=plan)
+    assert sol.diagnostics["success"]
+    steps = np.diff(sol.rates, axis=0, prepend=0.0, append=0.0)
+    assert np.abs(steps).max() <= a * sol.dt * (1.0 + 1e-9)
+    assert sol.final_time > plan.final_time
+    # the env's actuator applies the same limit: a plan that broke it would be altered
+    r = replay(sol, "CMGSlew-v1")
+    assert r["attitude_error_deg"] < 0.01 and r["body_rate"] < 1e-4
+
+
+def test_fixed_gimbal_end_returns_the_gimbals(plan: MinTimeSolution) -> None:
+    sol = min_time(replace(plan.problem, final_gimbal_angles=np.zeros(4)), initial=plan)
+    assert sol.diagnostics["success"]
+    np.testing.assert_allclose(sol.gimbal_nodes[-1], 0.0, atol=1e-8)
+    # the free end cannot be slower than the fixed one (the plan is feasible for it)
+    assert sol.final_time >= plan.final_time - 1e-6
+
+
+def test_max_margin_keeps_the_margin_a_min_time_plan_needs(plan: MinTimeSolution) -> None:
+    t = plan.final_time + 5.0
+    sol = max_margin(plan.problem, t, initial=plan)
+    assert sol.diagnostics["success"]
+    assert sol.final_time == t
+    # at a longer time the best margin exceeds the bound the min-time plan just met
+    assert sol.min_singularity_measure() > plan.problem.min_measure + 0.01
+    r = replay(sol, "CMGSlew-v1")
+    assert r["attitude_error_deg"] < 0.01 and r["body_rate"] < 1e-4
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"min_measure": -0.1}, "min_measure: must lie in [0, 0.933"),
+        ({"min_measure": 0.95}, "min_measure: must lie in [0, 0.933"),
+        ({"min_measure": float("nan")}, "min_measure: must be finite"),
+        ({"min_measure": 0.5, "final_gimbal_angles": [1.2, -1.2, 1.2, -1.2]}, "final gimbal"),
+        ({"rate_limit": -1.0}, "rate_limit: must lie in (0, 2]"),
+        ({"rate_limit": 3.0}, "rate_limit: must lie in (0, 2]"),
+        ({"max_gimbal_acceleration": 0.0}, "max_gimbal_acceleration: must be > 0"),
+        ({"max_gimbal_acceleration": float("nan")}, "max_gimbal_acceleration: must be finite"),
+        ({"intervals": 2}, "intervals: must be an integer >= 4"),
+        ({"final_time_bounds": (10.0, 5.0)}, "final_time_bounds: need 0 < low < high"),
+    ],
+)
+def test_bad_input_is_refused_with_one_line(kwargs: dict, message: str) -> None:
+    with pytest.raises(ValueError) as err:
+        MinTimeProblem.paper(**kwargs)
+    assert message in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_max_margin_refuses_a_bad_time(plan: MinTimeSolution) -> None:
+    for t in (0.0, -5.0, float("nan")):
+        with pytest.raises(ValueError, match="final_time: must"):
+            max_margin(plan.problem, t)
+
+
+def test_measure_bound_is_the_clusters_largest_m() -> None:
+    cluster = CMGCluster()
+    bound = measure_upper_bound(cluster)
+    assert bound == pytest.approx(0.933, abs=1e-3)
+    rng = np.random.default_rng(1)
+    m = physics.singularity_measure(rng.uniform(-np.pi, np.pi, (20000, 4)), cluster.pyramid_angle)
+    assert m.max() <= bound + 1e-12
+
+
+def test_solution_round_trips_through_json(plan: MinTimeSolution, tmp_path) -> None:
+    path = plan.save(tmp_path / "plan.json")
+    back = MinTimeSolution.load(path)
+    np.testing.assert_array_equal(back.rates, plan.rates)
+    np.testing.assert_array_equal(back.quaternions, plan.quaternions)
+    assert back.final_time == plan.final_time
+
+
+def test_missing_casadi_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "casadi", None)
+    with pytest.raises(ImportError, match=r"cmg-gym\[optimal\]"):
+        min_time(MinTimeProblem.paper(**COARSE))
+
+
+@pytest.mark.slow
+def test_paper_slew_on_the_default_grid_replays_to_the_target() -> None:
+    sol = min_time(MinTimeProblem.paper(min_measure=0.3))
+    assert sol.diagnostics["success"]
+    r = replay(sol, "CMGSlew-v1")
+    assert r["attitude_error_deg"] < 0.01
+    assert r["body_rate"] < 1e-4
+    assert sol.min_singularity_measure(256) >= 0.3 - 1e-9
