@@ -33,9 +33,21 @@ COARSE = {"intervals": 24, "substeps": 6, "check_points": 4}
 
 
 @pytest.fixture(scope="module")
-def plan() -> MinTimeSolution:
-    """The paper's slew in least time with m >= 0.3, on the coarse grid."""
-    return min_time(MinTimeProblem.paper(min_measure=0.3, **COARSE))
+def plans() -> dict[float, MinTimeSolution]:
+    """The paper's slew in least time for m >= 0.5, 0.3 and 0.1 on the coarse grid,
+    solved tight to loose, each from the tighter plan (feasible for the looser bound)."""
+    out: dict[float, MinTimeSolution] = {}
+    previous = None
+    for m in (0.5, 0.3, 0.1):
+        previous = out[m] = min_time(
+            MinTimeProblem.paper(min_measure=m, **COARSE), initial=previous
+        )
+    return out
+
+
+@pytest.fixture(scope="module")
+def plan(plans: dict[float, MinTimeSolution]) -> MinTimeSolution:
+    return plans[0.3]
 
 
 def _integrate(sol: MinTimeSolution, per_interval: int = 40) -> tuple[np.ndarray, np.ndarray]:
@@ -96,16 +108,16 @@ def test_replay_in_the_env_reaches_the_target_at_rest(plan: MinTimeSolution) -> 
         assert r["min_singularity_measure"] >= plan.problem.min_measure - 1e-9
 
 
-def test_tightening_the_margin_never_shortens_the_time(plan: MinTimeSolution) -> None:
-    # Each looser problem starts from the tighter plan, which is feasible for it: a
-    # looser bound must give a time no longer.
-    tight = min_time(replace(plan.problem, min_measure=0.5), initial=plan)
-    assert tight.diagnostics["success"]
-    loose = min_time(replace(plan.problem, min_measure=0.1), initial=plan)
-    assert loose.diagnostics["success"]
-    assert loose.final_time <= plan.final_time + 1e-6 <= tight.final_time + 2e-6
-    assert tight.min_singularity_measure() >= 0.5 - 1e-9
-    assert loose.final_time < tight.final_time - 1.0
+def test_tightening_the_margin_never_shortens_the_time(
+    plans: dict[float, MinTimeSolution],
+) -> None:
+    times = [plans[m].final_time for m in (0.1, 0.3, 0.5)]
+    assert all(plans[m].diagnostics["success"] for m in plans)
+    assert times[0] <= times[1] + 1e-6 and times[1] <= times[2] + 1e-6, times
+    # the bound matters: from 0.1 to 0.5 the slew takes measurably longer
+    assert times[2] > times[0] + 1.0
+    for m, sol in plans.items():
+        assert sol.min_singularity_measure(256) >= m - 1e-9
 
 
 def test_acceleration_limit_is_the_envs(plan: MinTimeSolution) -> None:
