@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from typing import Any
 
 import numpy as np
@@ -84,7 +85,12 @@ def register_optimize(subparsers: Any) -> None:
 
 def _optimize(args: argparse.Namespace) -> int:
     if args.min_time:
-        return _optimize_min_time(args)
+        try:
+            return _optimize_min_time(args)
+        except ImportError as exc:
+            # casadi is an optional extra; cmg_gym.cli's hints know only its own extras
+            print(f"cmg-gym: {exc}", file=sys.stderr)
+            return 2
     from baselines.open_loop import PAPER_STARTS, OpenLoopProblem, optimize
     from cmg_gym.params import Maneuver
 

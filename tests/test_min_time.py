@@ -210,3 +210,76 @@ def test_paper_slew_on_the_default_grid_replays_to_the_target() -> None:
     assert r["attitude_error_deg"] < 0.01
     assert r["body_rate"] < 1e-4
     assert sol.min_singularity_measure(256) >= 0.3 - 1e-9
+
+
+@pytest.fixture(scope="module")
+def plan_50(plan: MinTimeSolution) -> MinTimeSolution:
+    """The best-margin plan of the agile family's hardest level, 50 s (coarse grid)."""
+    return max_margin(plan.problem, 50.0, initial=plan)
+
+
+def test_min_time_policy_tracks_its_plan_on_agile(plan_50: MinTimeSolution) -> None:
+    import gymnasium as gym
+
+    from baselines.families import FAMILIES
+    from baselines.min_time_policy import MinTimePolicy
+
+    family = FAMILIES["agile"]
+    config = family.config(50.0, "CMGSlew-v1")
+    policy = MinTimePolicy.for_maneuver_time(config, 50.0, solution=plan_50)
+    env = gym.make("CMGSlew-v1", **family.kwargs(50.0))
+    obs, info = env.reset(seed=0)
+    start, done, m_min = True, False, 1.0
+    while not done:
+        action, _ = policy.predict(obs, episode_start=np.array([start]))
+        obs, _, terminated, truncated, info = env.step(action)
+        start, done = False, terminated or truncated
+        m_min = min(m_min, float(info["singularity_measure"]))
+    env.close()
+    assert info["is_success"]
+    assert info["attitude_error_deg"] < 0.05
+    # it keeps about the plan's margin (the law's corrections cost a little of it)
+    assert m_min > 0.8 * plan_50.min_singularity_measure()
+
+
+def test_min_time_policy_refuses_what_it_cannot_plan(plan_50: MinTimeSolution) -> None:
+    from baselines.families import FAMILIES
+    from baselines.min_time_policy import MinTimePolicy
+    from cmg_gym.config import SlewConfig
+
+    config = FAMILIES["agile"].config(50.0, "CMGSlew-v1")
+    with pytest.raises(ValueError, match="solution: planned for 50 s, not maneuver_time = 60 s"):
+        MinTimePolicy.for_maneuver_time(config, 60.0, solution=plan_50)
+    with pytest.raises(ValueError, match="maneuver_time: must be > 0 s"):
+        MinTimePolicy.for_maneuver_time(config, -1.0, solution=plan_50)
+    with pytest.raises(ValueError, match="scenario 'random'"):
+        MinTimePolicy.for_maneuver_time(SlewConfig(scenario="random"), 50.0, solution=plan_50)
+
+
+def test_cli_optimize_min_time_writes_the_summary(tmp_path, capsys) -> None:
+    import json
+
+    from cmg_gym.cli import main
+
+    args = ["optimize", "--min-time", "--m-min", "0.3", "--intervals", "24", "--substeps", "6"]
+    code = main(args + ["--json", str(tmp_path / "t.json"), "--save", str(tmp_path / "s.json")])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "final time" in out and "replayed in CMGSlew-v1" in out
+    summary = json.loads((tmp_path / "t.json").read_text())
+    sol = MinTimeSolution.load(tmp_path / "s.json")
+    assert summary["final_time_s"] == pytest.approx(sol.final_time)
+    assert summary["min_singularity_measure"] >= 0.3 - 1e-9
+    assert summary["replay"]["attitude_error_deg"] < 0.01
+    assert summary["replay"]["body_rate"] < 1e-4
+    assert summary["fixed_gimbal_end"] is False
+
+
+def test_cli_optimize_min_time_refuses_bad_input(capsys) -> None:
+    from cmg_gym.cli import main
+
+    assert main(["optimize", "--min-time", "--m-min", "-0.5"]) == 2
+    err = capsys.readouterr().err
+    assert "min_measure: must lie in [0, 0.933" in err and err.count("\n") == 1
+    assert main(["optimize", "--min-time", "--min-measure", "0.3"]) == 2
+    assert "--min-measure: not used with --min-time" in capsys.readouterr().err
