@@ -988,7 +988,11 @@ def _row(sol: MinTimeSolution, env_id: str) -> dict[str, Any]:
 
 
 def compute_limits(
-    intervals: int = 100, substeps: int = 2, env_id: str = "CMGSlew-v1", log: Any = print
+    intervals: int = 100,
+    substeps: int = 2,
+    env_id: str = "CMGSlew-v1",
+    log: Any = print,
+    plans_dir: str | os.PathLike[str] | None = None,
 ) -> dict[str, Any]:
     """The least time of the paper's slew for each of :data:`LIMIT_MEASURES` and from the
     :data:`LIMIT_YAW_OFFSETS_DEG` starts (m >= 0), and for each ``agile`` level's
@@ -998,6 +1002,8 @@ def compute_limits(
     The margins are solved tight to loose, each from the tighter plan (feasible for
     it); each level from the plan of the largest margin that finishes within it,
     followed by rest (feasible too). A level below the least time at m >= 0 has no plan.
+    With ``plans_dir`` each level's plan is saved there as ``agile_<T>s.json`` (what
+    :class:`baselines.min_time_policy.MinTimePolicy` loads from :data:`PLANS_DIR`).
     """
     from baselines.families import FAMILIES
 
@@ -1037,6 +1043,8 @@ def compute_limits(
         sol = max_margin(MinTimeProblem.paper(**grid), t, initial=start)
         row = _row(sol, env_id)
         feasible = row["reaches_target"] and row["min_singularity_measure"] > 0.0
+        if plans_dir is not None and feasible:
+            row["plan_file"] = sol.save(Path(plans_dir) / plan_file_name(t)).name
         levels.append(
             {"maneuver_time_s": t, "feasible": feasible,
              "best_margin": row["min_singularity_measure"], **row}
@@ -1074,6 +1082,15 @@ def compute_limits(
             "total_wall_time_s": time.perf_counter() - t0,
         },
     }
+
+
+PLANS_DIR = Path(__file__).parent / "data" / "min_time_plans"
+"""Where ``limits`` saves the agile levels' plans (the shipped ones)."""
+
+
+def plan_file_name(maneuver_time: float) -> str:
+    """The file name of a level's plan, e.g. ``agile_50s.json``."""
+    return f"agile_{maneuver_time:g}s.json"
 
 
 def limits_markdown(data: dict[str, Any]) -> str:
@@ -1125,8 +1142,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--intervals", type=int, default=100, help="control intervals N")
     p.add_argument("--substeps", type=int, default=2, help="RK4 steps per interval")
     p.add_argument("--env-id", default="CMGSlew-v1", help="env the plans are replayed in")
+    p.add_argument(
+        "--plans", metavar="DIR", default=None, help="also save each level's plan in DIR"
+    )
     args = parser.parse_args(argv)
-    data = compute_limits(args.intervals, args.substeps, args.env_id)
+    data = compute_limits(args.intervals, args.substeps, args.env_id, plans_dir=args.plans)
     print(limits_markdown(data))
     if args.json:
         from cmg_gym.io import write_json
