@@ -183,7 +183,7 @@ def _optimize_min_time(args: argparse.Namespace) -> int:
     )
     print(
         f"  IPOPT                    {summary['status']}, {summary['iterations']} iterations, "
-        f"{summary['wall_time_s']:.2f} s"
+        f"{summary['wall_time_s']:.2f} s wall, {summary['cpu_time_s']:.2f} s CPU"
     )
     if args.save:
         print(f"solution written to {sol.save(args.save)}")

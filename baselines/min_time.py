@@ -142,7 +142,7 @@ class MinTimeProblem:
     rate_limit: float | None = None
     max_gimbal_acceleration: float | None = None
     intervals: int = 100
-    substeps: int = 4
+    substeps: int = 2
     check_points: int = 4
     final_time_bounds: tuple[float, float] = (1.0, 1000.0)
 
@@ -480,7 +480,7 @@ class MinTimeSolution:
             out["max_gimbal_acceleration_deg_per_s2"] = math.degrees(
                 float(np.abs(steps).max()) / self.dt
             )
-        for key in ("status", "success", "iterations", "check_points", "wall_time_s"):
+        for key in ("status", "success", "iterations", "check_points", "wall_time_s", "cpu_time_s"):
             out[key] = d.get(key)
         return out
 
@@ -807,7 +807,7 @@ def _optimize(
     final_time: float | None,
     fixed_time: float | None,
 ) -> MinTimeSolution:
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
     guess = _guess_from(problem, initial, fixed_time if fixed_time is not None else final_time)
     objective = "min_time" if fixed_time is None else "max_margin"
     stages = []
@@ -861,6 +861,8 @@ def _optimize(
         "ipopt_options": dict(IPOPT_OPTIONS),
         "casadi_version": _casadi().__version__,
         "wall_time_s": time.perf_counter() - t_start,
+        # the machine is shared: the process's CPU time is the one-core figure
+        "cpu_time_s": time.process_time() - cpu_start,
     }
     return MinTimeSolution(problem, sol.rates, sol.final_time, objective, diagnostics)
 
@@ -984,6 +986,7 @@ def _row(sol: MinTimeSolution, env_id: str) -> dict[str, Any]:
         "status": d["status"],
         "iterations": d["iterations"],
         "wall_time_s": d["wall_time_s"],
+        "cpu_time_s": d.get("cpu_time_s"),
     }
 
 

@@ -22,10 +22,29 @@ import functools
 import math
 from typing import Any
 
-from baselines.min_time import MinTimeProblem, MinTimeSolution, max_margin, min_time
+from baselines.min_time import (
+    PLANS_DIR,
+    MinTimeProblem,
+    MinTimeSolution,
+    max_margin,
+    min_time,
+    plan_file_name,
+)
 from baselines.reference import PAPER_SCENARIOS, ReferencePolicy
 from cmg_gym.config import SlewConfig
 from cmg_gym.params import CMGCluster, Spacecraft, real_number
+
+
+def _shipped(problem: MinTimeProblem, maneuver_time: float) -> MinTimeSolution | None:
+    """The plan ``python -m baselines.min_time limits --plans`` saved for this level, if
+    it was solved for this very problem (model, grid, margin checks)."""
+    path = PLANS_DIR / plan_file_name(maneuver_time)
+    if not path.exists():
+        return None
+    plan = MinTimeSolution.load(path)
+    if plan.problem.to_dict() != problem.to_dict() or plan.final_time != maneuver_time:
+        return None
+    return plan
 
 
 @functools.lru_cache(maxsize=16)
@@ -33,6 +52,9 @@ def _plan(
     maneuver_time: float, spacecraft: Spacecraft, cluster: CMGCluster, intervals: int
 ) -> MinTimeSolution:
     problem = MinTimeProblem.paper(spacecraft=spacecraft, cluster=cluster, intervals=intervals)
+    shipped = _shipped(problem, maneuver_time)
+    if shipped is not None:
+        return shipped
     # From the least-time plan (the frontier's end at m = 0) to the plan of T: a
     # continuation that starts inside the feasible set, where the paper's plan
     # stretched to T would start far outside it for short T.
@@ -61,7 +83,10 @@ def min_time_plan(
     cluster: CMGCluster | None = None,
     intervals: int = 100,
 ) -> MinTimeSolution:
-    """The max-margin plan of the paper's slew in ``maneuver_time`` s (cached per model)."""
+    """The max-margin plan of the paper's slew in ``maneuver_time`` s (cached per model):
+    the shipped one (``baselines/data/min_time_plans/``) when it was solved for this
+    model and grid, else solved now (the least-time plan, then the plan of T from it;
+    a few minutes on one core)."""
     t = real_number(maneuver_time, "maneuver_time")
     if not t > 0:
         raise ValueError(f"maneuver_time: must be > 0 s, got {maneuver_time!r}")
