@@ -66,7 +66,7 @@ IPOPT_OPTIONS: dict[str, Any] = {
     "ipopt.tol": 1e-9,
     "ipopt.constr_viol_tol": 1e-10,
     "ipopt.max_iter": 3000,
-    "ipopt.max_cpu_time": 120.0,
+    "ipopt.max_cpu_time": 60.0,
     "ipopt.print_level": 0,
     "ipopt.mu_strategy": "adaptive",
     "print_time": False,
@@ -842,7 +842,7 @@ def _optimize(
             "iterations": stats["iter_count"], "extra_check_points": int(extra.shape[0]),
             "dips": int(dips.shape[0]),
         })  # fmt: skip
-        if not dips.shape[0] or len(stages) > MAX_REFINEMENTS + 1:
+        if not stats["success"] or not dips.shape[0] or len(stages) > MAX_REFINEMENTS + 1:
             break
         extra = np.concatenate([extra, dips])
         guess = _Guess(rates, t_final)
@@ -867,19 +867,96 @@ def _optimize(
     return MinTimeSolution(problem, sol.rates, sol.final_time, objective, diagnostics)
 
 
+FRONTIER_TOL = 0.25
+"""Bracket width (s) at which :func:`min_time`'s frontier search stops."""
+
+
 def min_time(
     problem: MinTimeProblem,
     initial: MinTimeSolution | None = None,
     final_time_guess: float | None = None,
+    method: str = "auto",
 ) -> MinTimeSolution:
     """The least-time plan of ``problem`` (``m >= problem.min_measure`` all along).
 
-    Warm start: ``initial`` (a previous plan, resampled onto this grid and scaled in
-    time to ``final_time_guess``), or else the paper's plan scaled in time
-    (:func:`paper_guess`). Check ``diagnostics["success"]``: IPOPT may stop at an
-    infeasible point when no plan exists in ``final_time_bounds``.
+    ``method`` "direct": T is a variable, minimized (warm start: ``initial``, resampled
+    onto this grid and scaled in time to ``final_time_guess``, or else the paper's
+    plan scaled in time, :func:`paper_guess`). "frontier": the smallest T whose
+    best margin (:func:`max_margin`) reaches ``min_measure``, by bisection on T to
+    :data:`FRONTIER_TOL` s, each solve from the plan of the bracket's lower end
+    followed by rest (a feasible start); the plan returned is the upper end's.
+    "auto" (default): direct, then the frontier when IPOPT fails (measured: the direct
+    solve converges for m >= 0, 0.1 and 0.3 on the paper's slew and fails for the
+    paper's 0.64, where the feasible set is thin and IPOPT's first steps leave it).
+    Check ``diagnostics["success"]``.
     """
-    return _optimize(problem, initial, final_time_guess, None)
+    if method not in ("auto", "direct", "frontier"):
+        raise ValueError(f"method: expected 'auto', 'direct' or 'frontier', got {method!r}")
+    if method != "frontier":
+        sol = _optimize(problem, initial, final_time_guess, None)
+        if sol.diagnostics["success"] or method == "direct":
+            return sol
+    return _frontier(problem, initial)
+
+
+def _frontier(problem: MinTimeProblem, initial: MinTimeSolution | None) -> MinTimeSolution:
+    """:func:`min_time`'s frontier search (see there). The upper end starts at the paper
+    guess's time (stretched 1.5x until its best margin reaches the bound) and each
+    bisection point starts from the upper end's plan squeezed in time (it turns a
+    little short, which IPOPT repairs in a few dozen iterations: measured, where a
+    shorter plan padded with rest on the coarser intervals of a longer T is no start
+    at all). The lower end starts at ``initial``'s time when it is a least-time plan
+    of a looser bound, else at 0."""
+    t_start, cpu_start = time.perf_counter(), time.process_time()
+    m_min = problem.min_measure
+    lo = 0.0
+    if (
+        initial is not None
+        and initial.objective == "min_time"
+        and initial.problem.min_measure <= m_min
+        and initial.diagnostics.get("success")
+    ):
+        lo = initial.final_time
+    history: list[tuple[float, float, dict[str, Any]]] = []
+    upper: MinTimeSolution | None = None
+    hi = max(paper_guess(problem).final_time, 1.5 * lo)
+    previous = None
+    while upper is None:
+        sol = max_margin(problem, hi, initial=previous)
+        history.append((hi, sol.min_singularity_measure(), sol.diagnostics))
+        if sol.diagnostics["success"] and sol.min_singularity_measure() >= m_min:
+            upper = sol
+        elif hi >= problem.final_time_bounds[1]:
+            return sol
+        else:
+            lo, previous = hi, sol if sol.diagnostics["success"] else previous
+            hi = min(1.5 * hi, problem.final_time_bounds[1])
+    while upper.final_time - lo > FRONTIER_TOL:
+        t = 0.5 * (lo + upper.final_time)
+        sol = max_margin(problem, t, initial=upper)
+        margin = sol.min_singularity_measure()
+        history.append((t, margin, sol.diagnostics))
+        if sol.diagnostics["success"] and margin >= m_min:
+            upper = sol
+        else:
+            lo = t
+    d = dict(upper.diagnostics)
+    d.update(
+        {
+            "method": "frontier: bisection on T of max-margin plans, " + d["method"],
+            "objective": "min_time",
+            "bracket_s": [lo, upper.final_time],
+            "frontier": [
+                {"final_time_s": t, "margin": m, "status": dd["status"]} for t, m, dd in history
+            ],
+            "iterations": int(sum(dd["iterations"] for _, _, dd in history)),
+            "wall_time_s": time.perf_counter() - t_start,
+            "cpu_time_s": time.process_time() - cpu_start,
+        }
+    )
+    return MinTimeSolution(
+        replace(upper.problem, min_measure=m_min), upper.rates, upper.final_time, "min_time", d
+    )
 
 
 def max_margin(
@@ -961,7 +1038,7 @@ def replay(
 # ---------------------------------------------------------------------------
 
 LIMIT_MEASURES = (0.64, 0.3, 0.1, 0.0)
-"""Margins of the least-time table: the paper's 0.64 down to none (solved in this order)."""
+"""Margins of the least-time table: none up to the paper's 0.64."""
 LIMIT_YAW_OFFSETS_DEG = (-40.0, 40.0)
 """Yaw-offset starts (the paper_yaw_offset scenario's extremes; 0 is the paper's slew)."""
 REPLAY_ATTITUDE_DEG = 0.01
@@ -1002,9 +1079,9 @@ def compute_limits(
     maneuver time the best margin any plan keeps (gimbal end angles free, rates
     bounded by the cluster's 2 rad/s), each plan replayed in ``env_id``.
 
-    The margins are solved tight to loose, each from the tighter plan (feasible for
-    it); each level from the plan of the largest margin that finishes within it,
-    followed by rest (feasible too). A level below the least time at m >= 0 has no plan.
+    The margins are solved loose to tight (see :func:`min_time` for the methods); the
+    levels' best margins by continuation in T (in the code). A level below the least
+    time at m >= 0 has no plan.
     With ``plans_dir`` each level's plan is saved there as ``agile_<T>s.json`` (what
     :class:`baselines.min_time_policy.MinTimePolicy` loads from :data:`PLANS_DIR`).
     """
@@ -1013,48 +1090,69 @@ def compute_limits(
     grid = {"intervals": intervals, "substeps": substeps}
     load = [os.getloadavg()[0]] if hasattr(os, "getloadavg") else []
     t0 = time.perf_counter()
-    margins, previous = [], None
-    for m in LIMIT_MEASURES:
-        sol = min_time(MinTimeProblem.paper(min_measure=m, **grid), initial=previous)
+    margins, loosest = [], None
+    for m in sorted(LIMIT_MEASURES):
+        # the direct solve from the paper's plan; the frontier search (from the looser
+        # least time) where it fails, and at once for the paper's 0.64, where the
+        # direct solve fails (measured)
+        problem = MinTimeProblem.paper(min_measure=m, **grid)
+        sol = min_time(problem, method="direct") if m < 0.5 else None
+        if sol is None or not sol.diagnostics["success"]:
+            sol = min_time(problem, initial=loosest, method="frontier")
         row = {"min_measure": m, **_row(sol, env_id)}
         log(
-            f"m >= {m:g}: {row['final_time_s']:.3f} s ({row['status']}, {row['wall_time_s']:.1f} s)"
+            f"m >= {m:g}: {row['final_time_s']:.3f} s ({row['status']}, {row['cpu_time_s']:.1f} s CPU)"
         )
         margins.append(row)
         if row["reaches_target"]:
-            previous = sol
-            margins[-1]["_plan"] = sol
+            loosest = sol
     offsets = []
     for yaw in LIMIT_YAW_OFFSETS_DEG:
         sol = min_time(MinTimeProblem.paper(yaw_offset=math.radians(yaw), **grid))
         row = {"yaw_offset_deg": yaw, "min_measure": 0.0, **_row(sol, env_id)}
         log(f"yaw {yaw:+g} deg: {row['final_time_s']:.3f} s ({row['status']})")
         offsets.append(row)
-    plans = [r for r in margins if "_plan" in r]
-    fastest = min((r["final_time_s"] for r in plans), default=math.inf)
+    fastest = min((r["final_time_s"] for r in margins if r["reaches_target"]), default=math.inf)
+    # Best margins by continuation in T, down from the paper's 150 s (each level from the
+    # previous level's plan squeezed in time), then back up (each from the next shorter
+    # level's plan stretched): the better of the two local optima is kept.
+    times = sorted(FAMILIES["agile"].levels, reverse=True)
+    best: dict[float, MinTimeSolution] = {}
+    for order in (times, times[::-1]):
+        previous = None
+        for t in order:
+            if t < fastest:
+                continue
+            sol = max_margin(MinTimeProblem.paper(**grid), t, initial=previous)
+            ok = sol.diagnostics["success"]
+            if ok and (
+                t not in best or sol.min_singularity_measure() > best[t].min_singularity_measure()
+            ):
+                best[t] = sol
+            previous = best.get(t, previous)
+            log(
+                f"T = {t:g} s: margin {sol.min_singularity_measure():.4f} ({sol.diagnostics['status']})"
+            )
     levels = []
     for t in FAMILIES["agile"].levels:
-        within = [r for r in plans if r["final_time_s"] <= t]
-        if not within:
+        if t not in best:
+            reason = (
+                f"below the least time at m >= 0 ({fastest:.3f} s)"
+                if t < fastest
+                else "no max-margin solve converged"
+            )
             levels.append(
-                {"maneuver_time_s": t, "feasible": False, "best_margin": None,
-                 "reason": f"below the least time at m >= 0 ({fastest:.3f} s)"}
-            )  # fmt: skip
-            log(f"T = {t:g} s: infeasible")
+                {"maneuver_time_s": t, "feasible": False, "best_margin": None, "reason": reason}
+            )
             continue
-        start = max(within, key=lambda r: r["min_measure"])["_plan"]
-        sol = max_margin(MinTimeProblem.paper(**grid), t, initial=start)
-        row = _row(sol, env_id)
+        row = _row(best[t], env_id)
         feasible = row["reaches_target"] and row["min_singularity_measure"] > 0.0
         if plans_dir is not None and feasible:
-            row["plan_file"] = sol.save(Path(plans_dir) / plan_file_name(t)).name
+            row["plan_file"] = best[t].save(Path(plans_dir) / plan_file_name(t)).name
         levels.append(
             {"maneuver_time_s": t, "feasible": feasible,
              "best_margin": row["min_singularity_measure"], **row}
         )  # fmt: skip
-        log(f"T = {t:g} s: best margin {row['min_singularity_measure']:.4f} ({row['status']})")
-    for r in margins:
-        r.pop("_plan", None)
     if hasattr(os, "getloadavg"):
         load.append(os.getloadavg()[0])
     return {
