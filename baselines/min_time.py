@@ -971,6 +971,35 @@ def max_margin(
     return _optimize(problem, initial, None, t)
 
 
+CONTINUATION_RATIO = 0.75
+"""Ratio of successive maneuver times in :func:`max_margin_by_continuation`."""
+
+
+def max_margin_by_continuation(problem: MinTimeProblem, final_time: float) -> MinTimeSolution:
+    """:func:`max_margin` for ``final_time`` s reached from the paper's plan's time (the
+    paper guess, :func:`paper_guess`) in steps of :data:`CONTINUATION_RATIO`, each solve
+    from the previous plan squeezed (or stretched) in time: the paper's plan stretched
+    straight to a short T turns far too little to start from (measured: the 150 -> 100
+    -> 75 -> 60 -> 50 s chain converges in 18-110 iterations per level)."""
+    t = real_number(final_time, "final_time")
+    if not t > 0:
+        raise ValueError(f"final_time: must be > 0 s, got {final_time!r}")
+    t0 = paper_guess(problem).final_time
+    times = [t0]
+    while abs(math.log(times[-1] / t)) > abs(math.log(CONTINUATION_RATIO)):
+        times.append(
+            times[-1] * (CONTINUATION_RATIO if t < times[-1] else 1.0 / CONTINUATION_RATIO)
+        )
+    times.append(t)
+    sol = None
+    for step in times:
+        sol = max_margin(problem, step, initial=sol)
+        if not sol.diagnostics["success"]:
+            break
+    assert sol is not None
+    return sol
+
+
 # ---------------------------------------------------------------------------
 # Replay in the env
 # ---------------------------------------------------------------------------

@@ -26,8 +26,7 @@ from baselines.min_time import (
     PLANS_DIR,
     MinTimeProblem,
     MinTimeSolution,
-    max_margin,
-    min_time,
+    max_margin_by_continuation,
     plan_file_name,
 )
 from baselines.reference import PAPER_SCENARIOS, ReferencePolicy
@@ -55,24 +54,12 @@ def _plan(
     shipped = _shipped(problem, maneuver_time)
     if shipped is not None:
         return shipped
-    # From the least-time plan (the frontier's end at m = 0) to the plan of T: a
-    # continuation that starts inside the feasible set, where the paper's plan
-    # stretched to T would start far outside it for short T.
-    fastest = min_time(problem)
-    if not fastest.diagnostics["success"]:
-        raise RuntimeError(
-            f"MinTimePolicy: the least-time solve failed ({fastest.diagnostics['status']})"
-        )
-    if maneuver_time < fastest.final_time:
-        raise ValueError(
-            f"maneuver_time: {maneuver_time:g} s is below the least time of the paper's slew, "
-            f"{fastest.final_time:.3f} s on {intervals} intervals: no plan exists"
-        )
-    plan = max_margin(problem, maneuver_time, initial=fastest)
+    plan = max_margin_by_continuation(problem, maneuver_time)
     if not plan.diagnostics["success"]:
         raise RuntimeError(
-            f"MinTimePolicy: the max-margin solve for {maneuver_time:g} s failed "
-            f"({plan.diagnostics['status']})"
+            f"MinTimePolicy: no plan of the paper's slew in {maneuver_time:g} s converged "
+            f"({plan.diagnostics['status']}); below the least time "
+            "(python -m baselines.min_time limits) none exists"
         )
     return plan
 

@@ -36,12 +36,12 @@ COARSE = {"intervals": 24, "substeps": 6, "check_points": 4}
 def plans() -> dict[float, MinTimeSolution]:
     """The paper's slew in least time for m >= 0.5, 0.3 and 0.1 on the coarse grid,
     solved tight to loose, each from the tighter plan (feasible for the looser bound)."""
-    out: dict[float, MinTimeSolution] = {}
-    previous = None
-    for m in (0.5, 0.3, 0.1):
-        previous = out[m] = min_time(
-            MinTimeProblem.paper(min_measure=m, **COARSE), initial=previous
-        )
+    # the tightest by the frontier search (the direct solve's start, the paper's plan,
+    # is too far from m >= 0.5), the looser ones directly
+    out = {0.5: min_time(MinTimeProblem.paper(min_measure=0.5, **COARSE), method="frontier")}
+    for tighter, m in ((0.5, 0.3), (0.3, 0.1)):
+        problem = MinTimeProblem.paper(min_measure=m, **COARSE)
+        out[m] = min_time(problem, initial=out[tighter], method="direct")
     return out
 
 
