@@ -26,8 +26,20 @@ angles move linearly within one), then checked on a 16x finer grid; where it dip
 below the bound between check points the problem is re-solved with 4x more
 (:data:`MAX_REFINEMENTS` times at most).
 
-Import needs only numpy; CasADi (the ``optimal`` extra) is imported when a problem
-is solved.
+Solving: the direct transcription (T a variable) converges from the paper's plan
+for the looser margins; where the feasible set is thin (the paper's 0.64) IPOPT's
+first steps leave it, and :func:`min_time` falls back on the frontier: the smallest T
+whose best margin reaches the bound, by bisection over :func:`max_margin` solves,
+which converge reliably when each starts from a neighbouring T's plan
+(:func:`max_margin_by_continuation`). The problem is not convex: IPOPT finds local
+optima (measured on 25 intervals: the best margin at 60 s, from the 75 s plan, came
+out 0.4125, below the 0.4155 found at 50 s, which any 60 s plan could match); the
+figures are bounds of the true limits by plans that exist (a least time from above,
+a best margin from below).
+
+``python -m baselines.min_time limits`` computes the agile family's limits
+(:func:`compute_limits`, :func:`limits_markdown`). Import needs only numpy; CasADi
+(the ``optimal`` extra) is imported when a problem is solved.
 """
 
 from __future__ import annotations

@@ -256,13 +256,30 @@ def test_min_time_policy_refuses_what_it_cannot_plan(plan_50: MinTimeSolution) -
         MinTimePolicy.for_maneuver_time(SlewConfig(scenario="random"), 50.0, solution=plan_50)
 
 
+def _optimize(argv: list[str]) -> int:
+    """``cmg-gym optimize ARGV`` through its own plugin (not every installed entry
+    point) with the CLI's handling of ValueError (one line, exit status 2)."""
+    import argparse
+
+    from baselines.cli_paper import register_optimize
+
+    parser = argparse.ArgumentParser(prog="cmg-gym")
+    register_optimize(parser.add_subparsers())
+    args = parser.parse_args(["optimize", *argv])
+    try:
+        return int(args.func(args) or 0)
+    except ValueError as exc:
+        print(f"cmg-gym: {exc}", file=sys.stderr)
+        return 2
+
+
 def test_cli_optimize_min_time_writes_the_summary(tmp_path, capsys) -> None:
     import json
 
-    from cmg_gym.cli import main
-
-    args = ["optimize", "--min-time", "--m-min", "0.3", "--intervals", "24", "--substeps", "6"]
-    code = main(args + ["--json", str(tmp_path / "t.json"), "--save", str(tmp_path / "s.json")])
+    args = ["--min-time", "--m-min", "0.3", "--intervals", "24", "--substeps", "6"]
+    code = _optimize(
+        args + ["--json", str(tmp_path / "t.json"), "--save", str(tmp_path / "s.json")]
+    )
     assert code == 0
     out = capsys.readouterr().out
     assert "final time" in out and "replayed in CMGSlew-v1" in out
@@ -276,10 +293,25 @@ def test_cli_optimize_min_time_writes_the_summary(tmp_path, capsys) -> None:
 
 
 def test_cli_optimize_min_time_refuses_bad_input(capsys) -> None:
-    from cmg_gym.cli import main
-
-    assert main(["optimize", "--min-time", "--m-min", "-0.5"]) == 2
+    assert _optimize(["--min-time", "--m-min", "-0.5"]) == 2
     err = capsys.readouterr().err
     assert "min_measure: must lie in [0, 0.933" in err and err.count("\n") == 1
-    assert main(["optimize", "--min-time", "--min-measure", "0.3"]) == 2
+    assert _optimize(["--min-time", "--min-measure", "0.3"]) == 2
     assert "--min-measure: not used with --min-time" in capsys.readouterr().err
+    # casadi missing: one line naming the extra, before any solve
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_casadi(name: str, *args, **kwargs):
+        if name == "casadi":
+            raise ImportError("No module named 'casadi'")
+        return real_import(name, *args, **kwargs)
+
+    builtins.__import__ = no_casadi
+    try:
+        assert _optimize(["--min-time", "--intervals", "24"]) == 2
+    finally:
+        builtins.__import__ = real_import
+    err = capsys.readouterr().err
+    assert "cmg-gym[optimal]" in err and err.count("\n") == 1
