@@ -843,7 +843,9 @@ def _optimize(
     extra = np.zeros((0, 2))
     # a converged neighbour on a coarser grid: start close to it (a given initial plan
     # solved another problem, and may be infeasible for this one: a cold start)
-    warm = bool(stages)
+    # (measured: the max-margin fine stage from its coarse plan with the small barrier
+    # wandered for 940 iterations and lost margin, 0.81 -> 0.58, where cold it converges)
+    warm = bool(stages) and fixed_time is None
     while True:
         stats, rates, t_final, z = _solve(problem, guess, fixed_time, extra, warm)
         sol = MinTimeSolution(problem, rates, t_final, objective)
@@ -858,7 +860,7 @@ def _optimize(
             break
         extra = np.concatenate([extra, dips])
         guess = _Guess(rates, t_final)
-        warm = True
+        warm = fixed_time is None
     diagnostics = {
         "method": "multiple shooting (RK4, piecewise-constant rates), IPOPT via CasADi",
         "objective": objective,
@@ -1088,8 +1090,11 @@ REPLAY_RATE = 1e-4
 
 
 def _row(sol: MinTimeSolution, env_id: str) -> dict[str, Any]:
-    r = replay(sol, env_id)
     d = sol.diagnostics
+    try:
+        r = replay(sol, env_id)
+    except ValueError as exc:  # a failed solve's grid the env refuses (e.g. dt too long)
+        r = {"attitude_error_deg": math.nan, "body_rate": math.nan, "error": str(exc)}
     return {
         "final_time_s": sol.final_time,
         "min_singularity_measure": sol.min_singularity_measure(),
