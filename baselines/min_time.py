@@ -1275,7 +1275,10 @@ def limits_markdown(data: dict[str, Any]) -> str:
         f"Gimbal end angles free, rates <= {data['rate_limit']:g} rad/s; {p['transcription']}; "
         f"each plan replayed in {p['replay_env']}. Computed {p['date']} on {p['machine']} "
         f"({p['cpu_count']} cores, load {', '.join(f'{x:.1f}' for x in p['load_average_1min'])}) "
-        f"by `{p['command']}` in {p['total_wall_time_s']:.0f} s.",
+        f"by `{p['command']}` in {p['total_wall_time_s']:.0f} s. A local solver's figures: "
+        "each least time is that of a plan that exists (an upper bound), each best margin "
+        "one a plan keeps (a lower bound); where a longer level shows a smaller margin than "
+        "a shorter one, the longer level's solve stopped at a worse local optimum.",
     ]
     return "\n".join(lines) + "\n"
 

@@ -14,6 +14,15 @@ frontier; but the max-margin plan is defined for every feasible T, while a
 minimum-time plan for an arbitrary margin would finish early and rest, and it leaves
 the tracking law the most torque authority for its corrections (m far from 0). If
 T is below the least time at any margin, no plan exists and construction raises.
+
+Measured on ``agile`` (CMGSlew-v1, the shipped plans, one episode each, 2026-12-20):
+success at T = 150, 100, 75 and 60 s (final error 0.010, 0.046, 0.15, 0.54 deg; the
+smallest m along the closed loop 0.81, 0.67, 0.40, 0.10 against the plans' 0.81,
+0.68, 0.58, 0.57); at 50 s it fails by a hair, 0.46 deg off but still turning at
+1.02e-3 rad/s (the tolerance is 1e-3), min m 0.044: the plan (margin 0.57) exists
+and replays open loop to 1e-10 deg, but Eq. (18)'s corrections at gimbal rates near
+the 2 rad/s limit are clipped and spend the margin. With ``hold_midpoint=False`` the
+60 and 50 s levels fail (1.06 and 2.07 deg).
 """
 
 from __future__ import annotations
