@@ -118,6 +118,8 @@ nav:
           - api/baselines.evaluation.md
           - api/baselines.families.md
           - api/baselines.feedback.md
+          - api/baselines.min_time.md
+          - api/baselines.min_time_policy.md
           - api/baselines.null_motion.md
           - api/baselines.open_loop.md
           - api/baselines.policies.md

@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any
 
 from baselines.policy import Policy
 from cmg_gym.config import SlewConfig
+from cmg_gym.params import Maneuver
 
 if TYPE_CHECKING:  # families imports this module (its CLASSICAL line-up)
     from baselines.families import Family
@@ -146,6 +147,19 @@ def _reference_replan(
     return ReplanningReferencePolicy.for_config(config, null_motion=True, **kwargs)
 
 
+def _min_time(
+    config: SlewConfig, family: Family | None, level: float | None, **kwargs: Any
+) -> Policy:
+    """:class:`baselines.min_time_policy.MinTimePolicy` for the agile level's maneuver time
+    (the paper's 150 s outside the agile family)."""
+    from baselines.min_time_policy import MinTimePolicy
+
+    on_agile = family is not None and family.name == "agile"
+    # Outside agile: the paper's maneuver time, the default of Maneuver.duration (150 s).
+    maneuver_time = float(level) if on_agile else Maneuver.__dataclass_fields__["duration"].default
+    return MinTimePolicy.for_maneuver_time(config, maneuver_time, **kwargs)
+
+
 _AGILE_PLAN = "on an agile level, a plan (Eq. 8) for its maneuver time, made for the level"
 
 _BUILTIN = (
@@ -198,6 +212,16 @@ _BUILTIN = (
         "Eq. (18) regulator, pseudoinverse steering with stuck-gimbal detection and "
         "three-CMG steering after it",
         _pinv_fdi,
+    ),
+    PolicyEntry(
+        "min_time",
+        "Eq. (18) tracking law with Eq. (19) null motion about the max-margin plan that "
+        "finishes the paper's slew in the maneuver time (baselines.min_time)",
+        _min_time,
+        needs="the paper's slew; on an agile level its maneuver time (else 150 s); plans "
+        "other than the shipped agile ones need the 'optimal' extra (CasADi)",
+        # Only the paper's slew: compare's yaw-offset and random scenarios are not its task.
+        compare=False,
     ),
 )
 

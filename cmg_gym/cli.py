@@ -24,6 +24,7 @@ EXTRA_HINTS = {
     "rl_zoo3": "zoo",
     "optuna": "train",
     "safetensors": "train",
+    "casadi": "optimal",
 }
 
 

@@ -22,6 +22,7 @@ from cmg_gym.cli import main
 from cmg_gym.config import SlewConfig
 from training.evaluation.benchmark import (
     CLASSICAL_DESCRIPTIONS,
+    DEFAULT_EXCLUSIONS,
     DEFAULT_SEED,
     benchmark,
     classical_spec,
@@ -217,3 +218,23 @@ def test_evaluate_refuses_a_family_for_an_agent(tmp_path, capsys) -> None:
     err = capsys.readouterr().err
     assert "--family: only for a classical policy; " + unknown_policy_reason(str(agent)) in err
     assert "cmg-gym benchmark --policy PATH --family NAME" in err
+
+
+def test_min_time_runs_an_agile_cell_by_name_and_only_agile_by_default():
+    entry = run_level(classical_spec("min_time"), FAMILIES["agile"], 75.0, 2, DEFAULT_SEED)
+    assert entry["status"] == "ok" and entry["success_rate"] == 1.0
+    # It tracks the 75 s plan of the level, not the paper's 150 s one.
+    policy = make_policy("min_time", SlewConfig(scenario="paper"), family="agile", level=75.0)
+    assert policy.maneuver_time == 75.0
+    assert make_policy("min_time", SlewConfig(scenario="paper")).maneuver_time == 150.0
+    excluded = DEFAULT_EXCLUSIONS["min_time"]
+    assert "agile" not in excluded and set(excluded) == set(FAMILIES) - {"agile"}
+
+
+def test_the_benchmark_report_states_the_agile_limits():
+    from training.evaluation.report import _agile_limits_text
+
+    text = "\n".join(_agile_limits_text())
+    for level in FAMILIES["agile"].levels:
+        assert f"| {level:g} | yes |" in text, level  # every shipped level is feasible
+    assert "| paper | 0.64 |" in text

@@ -115,6 +115,11 @@ _OVER_BUDGET = (
     "run would not fit its 10 min budget; `--policy reference_replan` runs it on every family"
 )
 DEFAULT_EXCLUSIONS: dict[str, dict[str, str]] = {
+    "min_time": {
+        name: "it plans the paper's slew for a maneuver time, which only the agile family varies"
+        for name in FAMILIES
+        if name != "agile"
+    },
     "reference_replan": {
         "sensing": "the measured attitude bias trips its error trigger from the first step, so "
         "every episode re-plans the whole maneuver (about 4 s of SLSQP each) and again while "

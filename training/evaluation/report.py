@@ -23,6 +23,26 @@ from training.evaluation.results import (
 )
 
 
+def _agile_limits_text() -> list[str]:
+    """Whether each agile level is physically possible: the minimum-time planner's
+    shipped limits (:func:`baselines.min_time.agile_limits`)."""
+    from baselines.min_time import agile_limits, limits_markdown
+
+    return [
+        "## The agile family's physical limits",
+        "",
+        "Whether a level asks for the impossible: the least time of the paper's slew with "
+        "this cluster and its gimbal-rate limit for a singularity margin `m >= m_min` "
+        "(and from the yaw-offset extremes), and, at each agile level's maneuver time, the "
+        "best margin any plan keeps (`baselines.min_time`: direct multiple shooting with "
+        "CasADi and IPOPT, the dynamics of Eqs. 12 and 14, warm-started from the paper's "
+        "plan; every plan replayed in the env). The `min_time` policy tracks the level's "
+        "max-margin plan with the Eq. (18) law and Eq. (19) null motion.",
+        "",
+        limits_markdown(agile_limits()).rstrip("\n"),
+    ]
+
+
 def _num(value: Any, digits: int = 2) -> str:
     if value is None:
         return "-"
@@ -331,6 +351,8 @@ def report_text(
             + (f" ({base})" if base else "")
             + f" | {_tuned_text(name)} |"
         )
+    if "agile" in report["families"]:
+        lines += ["", *_agile_limits_text()]
     lines += [
         "",
         "## Policies",
