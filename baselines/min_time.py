@@ -72,7 +72,7 @@ FINE_CHECK = 16
 MEASURE_TOL = 1e-6
 """Largest margin violation (below ``min_measure``) a returned plan may have."""
 SMOOTHING = 1e-6
-"""Weight of the rate-increment penalty added to the objective (see :func:`_solve`)."""
+"""Weight of the rate-increment penalty added to the objective (see ``_solve``)."""
 
 IPOPT_OPTIONS: dict[str, Any] = {
     "ipopt.tol": 1e-9,
