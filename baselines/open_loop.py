@@ -995,6 +995,52 @@ def optimize(
     return sol
 
 
+def plan_parameters(problem: OpenLoopProblem, coefficients: np.ndarray) -> np.ndarray:
+    """The free parameters ``x`` (r*4,) of Eq. (6) coefficients ``(N, 4)``: their least-squares
+    coordinates in the optimizer's scaled basis of the end conditions (Eq. 7, and the gimbals'
+    return), each one radian RMS of gimbal-angle profile, clipped to the optimizer's box.
+
+    Every ``x`` stands for coefficients that meet those linear end conditions exactly, so
+    ``x`` is what a model of the plan predicts (:func:`plan_from_parameters` inverts it)."""
+    return _Transcription(problem).parameters(coefficients)
+
+
+def plan_from_parameters(
+    problem: OpenLoopProblem, parameters: np.ndarray, polish: int = 5
+) -> OpenLoopSolution:
+    """The plan of free parameters ``x`` (:func:`plan_parameters`), met onto the target.
+
+    Zero gimbal rates at both ends (Eq. 7) and the gimbals' return hold by construction:
+    the basis spans only coefficients that meet them. The final attitude, a nonlinear
+    condition of Eq. (5), is met by up to ``polish`` minimum-norm Gauss-Newton steps of
+    ``x`` (the last step of :func:`optimize`) on the problem's grid, which move the plan
+    as little as possible and do not look at ``m``. (On the solution's finer stored grid
+    the residual then differs by the RK4 error of ``problem.steps`` steps: 2e-8 rad for
+    100 steps on 150 s random slews, at 1/15 of the cost.) ``diagnostics``: the grid's
+    min m, the attitude residual before and after (rad) and the wall time. Raises
+    ``ValueError`` (naming ``parameters``) for a wrong shape or non-finite values.
+    """
+    t0 = time.perf_counter()
+    tr = _Transcription(problem)
+    x = np.asarray(parameters, dtype=np.float64).reshape(-1)
+    if x.shape != (tr.nx,) or not np.all(np.isfinite(x)):
+        raise ValueError(
+            f"parameters: expected {tr.nx} finite numbers, got shape {np.shape(parameters)}"
+        )
+    v = tr.initial(np.clip(x, -_X_BOUND, _X_BOUND))
+    before = float(np.max(np.abs(tr.attitude_fun(v))))
+    v = tr.polish(v, iterations=polish)
+    diagnostics = {
+        "method": "plan_from_parameters",
+        "grid_min_singularity_measure": float(np.min(tr.measure(v)) + v[tr.nx]),
+        "attitude_residual_before": before,
+        "attitude_residual": float(np.max(np.abs(tr.attitude_fun(v)))),
+        "polish_steps": int(polish),
+        "wall_time_s": time.perf_counter() - t0,
+    }
+    return OpenLoopSolution(problem, tr.coefficients(v), problem.duration, diagnostics)
+
+
 # ---------------------------------------------------------------------------
 # The shipped paper solution
 # ---------------------------------------------------------------------------

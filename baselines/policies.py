@@ -15,6 +15,9 @@ evaluate` and ``cmg-gym evaluate`` take them as they take a trained agent.
   with or without the null motion of Eq. (19));
 * ``"pinv_fdi"``: the ``pinv`` regulator with stuck-gimbal detection and three-CMG
   steering after it (:class:`FaultTolerantRegulator`);
+* ``"learned_plan"``, ``"learned_plan_polished"``: the reference's tracking of a plan
+  predicted by a network (``baselines.learned_plan.LearnedPlanPolicy``), the second
+  polished by SLSQP from the prediction;
 * ``"reference_replan"``: the same, re-planning Eq. (8) from the measured state when
   the tracking error or ``m`` crosses a threshold
   (``baselines.reference.ReplanningReferencePolicy``).
@@ -48,6 +51,8 @@ POLICY_NAMES = (
     "reference_no_null",
     "reference_replan",
     "pinv_fdi",
+    "learned_plan",
+    "learned_plan_polished",
 )
 """Names accepted by :func:`make_policy` (and ``cmg-gym evaluate --policy``)."""
 
@@ -290,6 +295,12 @@ def make_policy(name: str, config: SlewConfig, **kwargs: Any) -> Policy:
         return RegulatorPolicy(config, name, **kwargs)
     if name == "pinv_fdi":
         return FaultTolerantRegulator(config, **kwargs)
+    if name in ("learned_plan", "learned_plan_polished"):
+        from baselines.learned_plan import LearnedPlanPolicy
+
+        return LearnedPlanPolicy.for_config(
+            config, polish=name == "learned_plan_polished", **kwargs
+        )
     # Lazily: the reference controller runs the paper's open-loop optimization.
     from baselines.reference import ReferencePolicy, ReplanningReferencePolicy
 

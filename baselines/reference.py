@@ -230,26 +230,38 @@ class ReferencePolicy(BatchedPolicy):
         q0 = q0 / np.linalg.norm(q0)
         key = np.round(np.concatenate([q0, omega, sigma]), 7).tobytes()
         if key not in self._plans:
-            total = self._implied_momentum(q0, omega, sigma)
-            problem = OpenLoopProblem(
-                initial_attitude=q0,
-                target_attitude=np.array([1.0, 0.0, 0.0, 0.0]),
-                duration=self.maneuver_time,
-                initial_gimbal_angles=sigma,
-                total_momentum=total,
-                spacecraft=self.spacecraft,
-                cluster=self.cluster,
-                steps=self.replan_steps,
-            )
+            problem = self.episode_problem(q0, omega, sigma)
             try:
-                sol = optimize(problem, starts=self.replan_starts, refine=1, seed=self.seed)
-                self._plans[key] = _Table(sol, self.dt, self.steps)
+                self._plans[key] = _Table(self.solve(problem), self.dt, self.steps)
             except RuntimeError:
                 self._plans[key] = None
         table = self._plans[key]
         if table is None:
             self.plan_failures += 1
         return table
+
+    def episode_problem(
+        self, q0: np.ndarray, omega: np.ndarray, sigma: np.ndarray
+    ) -> OpenLoopProblem:
+        """The open-loop problem of an episode from its first observed state: from ``q0``
+        (body in the target frame) to the identity in ``maneuver_time``, on
+        ``replan_steps`` RK4 steps, with the total momentum the state implies."""
+        return OpenLoopProblem(
+            initial_attitude=q0,
+            target_attitude=np.array([1.0, 0.0, 0.0, 0.0]),
+            duration=self.maneuver_time,
+            initial_gimbal_angles=sigma,
+            total_momentum=self._implied_momentum(q0, omega, sigma),
+            spacecraft=self.spacecraft,
+            cluster=self.cluster,
+            steps=self.replan_steps,
+        )
+
+    def solve(self, problem: OpenLoopProblem) -> OpenLoopSolution:
+        """An episode's plan (Eq. 8): ``replan_starts`` SLSQP starts, the best refined.
+        ``RuntimeError`` when none reaches a feasible maneuver. Subclasses substitute
+        another planner here and keep the tracking (``baselines.learned_plan``)."""
+        return optimize(problem, starts=self.replan_starts, refine=1, seed=self.seed)
 
     def _implied_momentum(self, q: np.ndarray, omega: np.ndarray, sigma: np.ndarray) -> np.ndarray:
         """Total momentum ``R^T (I omega + h)`` (Eq. 2) of one observed state, in the target
