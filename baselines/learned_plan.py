@@ -13,7 +13,8 @@ forward pass here is numpy (no torch): the shipped agents' rule.
 Since the basis spans only coefficients meeting the linear end conditions, every output
 of the network is a plan with zero gimbal rates at ``t = 0`` and ``t = T`` and the gimbals
 back at their start, by construction. The final attitude (Eq. 5, nonlinear) is met by a
-few minimum-norm Gauss-Newton steps of ``x`` (:func:`baselines.open_loop.plan_from_parameters`).
+few minimum-norm quasi-Newton steps of ``x`` (:func:`baselines.open_loop.plan_from_parameters`),
+which move the plan as little as possible and do not look at ``m``.
 
 Policies (``make_policy``):
 
@@ -253,10 +254,11 @@ class LearnedPlanPolicy(ReferencePolicy):
 
     Arguments beyond :class:`ReferencePolicy`'s: ``model`` (default the shipped one),
     ``polish`` (``learned_plan_polished``: SLSQP from the model's plan), ``fallback``
-    (``"optimizer"`` or ``"raise"``), ``max_residual`` (rad) and ``min_measure`` of the
-    check (and ``max_raw_residual``, the network's plan's before projection), ``polish_steps`` (Gauss-Newton steps onto the target). ``plan_times`` holds
-    each plan's wall time (s) and ``inference_times`` the network's alone; ``events``
-    one ``(slew description, reason)`` per rejected plan.
+    (``"optimizer"`` or ``"raise"``), ``max_raw_residual`` (rad, the network's plan before
+    it is met onto the target), ``max_residual`` (rad) and ``min_measure`` of the check,
+    ``polish_steps`` (quasi-Newton steps onto the target). ``plan_times`` holds each
+    plan's wall time (s) and ``inference_times`` the network's alone; ``events`` one
+    ``(slew description, reason)`` per rejected plan.
     """
 
     def __init__(
@@ -268,7 +270,7 @@ class LearnedPlanPolicy(ReferencePolicy):
         max_residual: float = MAX_RESIDUAL,
         max_raw_residual: float = MAX_RAW_RESIDUAL,
         min_measure: float = MIN_MEASURE,
-        polish_steps: int = 5,
+        polish_steps: int = 8,
         **kwargs: Any,
     ) -> None:
         super().__init__(*args, **kwargs)

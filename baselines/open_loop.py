@@ -66,6 +66,8 @@ FEASIBILITY_TOL = 1e-9
 """Largest final-attitude residual (and rate-limit violation per s of T) of a feasible run."""
 
 _FD_STEP = 1e-7
+_PROJECTION_TOL = 1e-10
+"""Final-attitude residual (rad) at which :func:`plan_from_parameters` stops."""
 _X_BOUND = 5.0
 
 
@@ -1006,15 +1008,15 @@ def plan_parameters(problem: OpenLoopProblem, coefficients: np.ndarray) -> np.nd
 
 
 def plan_from_parameters(
-    problem: OpenLoopProblem, parameters: np.ndarray, polish: int = 5
+    problem: OpenLoopProblem, parameters: np.ndarray, polish: int = 8
 ) -> OpenLoopSolution:
     """The plan of free parameters ``x`` (:func:`plan_parameters`), met onto the target.
 
     Zero gimbal rates at both ends (Eq. 7) and the gimbals' return hold by construction:
     the basis spans only coefficients that meet them. The final attitude, a nonlinear
-    condition of Eq. (5), is met by up to ``polish`` minimum-norm Gauss-Newton steps of
-    ``x`` (the last step of :func:`optimize`) on the problem's grid, which move the plan
-    as little as possible and do not look at ``m``. (On the solution's finer stored grid
+    condition of Eq. (5), is met by up to ``polish`` minimum-norm quasi-Newton (Broyden)
+    steps of ``x`` on the problem's grid, to 1e-10 rad, which move the plan as little as
+    possible and do not look at ``m``. (On the solution's finer stored grid
     the residual then differs by the RK4 error of ``problem.steps`` steps: 2e-8 rad for
     100 steps on 150 s random slews, at 1/15 of the cost.) ``diagnostics``: the grid's
     min m, the attitude residual before and after (rad) and the wall time. Raises
@@ -1027,15 +1029,38 @@ def plan_from_parameters(
         raise ValueError(
             f"parameters: expected {tr.nx} finite numbers, got shape {np.shape(parameters)}"
         )
-    v = tr.initial(np.clip(x, -_X_BOUND, _X_BOUND))
-    before = float(np.max(np.abs(tr.attitude_fun(v))))
-    v = tr.polish(v, iterations=polish)
+    x = np.clip(x, -_X_BOUND, _X_BOUND)
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        sigma = tr.sigma_stages + tr.g_stages @ x.reshape(tr.r, 4)
+        return attitude_residual(
+            propagate_attitude(problem, sigma, problem.duration), problem.target_attitude
+        )
+
+    res = residual(x)
+    before = float(np.max(np.abs(res)))
+    steps = 0
+    if polish and before > _PROJECTION_TOL:
+        # Broyden steps: the Jacobian by forward differences (one batched propagation of
+        # every perturbation) once, then rank-one secant updates, one propagation per
+        # step; superlinear, where recomputing the Jacobian costs 5 propagations a step.
+        jac = tr.attitude_jac(tr.initial(x))[:, : tr.nx]
+        for steps in range(1, polish + 1):  # noqa: B007 (the count is reported)
+            dx = -jac.T @ np.linalg.solve(jac @ jac.T, res)
+            x = x + dx
+            new = residual(x)
+            if np.max(np.abs(new)) <= _PROJECTION_TOL:
+                res = new
+                break
+            jac = jac + np.outer(new - res - jac @ dx, dx) / (dx @ dx)
+            res = new
+    v = tr.initial(x)
     diagnostics = {
         "method": "plan_from_parameters",
         "grid_min_singularity_measure": float(np.min(tr.measure(v)) + v[tr.nx]),
         "attitude_residual_before": before,
-        "attitude_residual": float(np.max(np.abs(tr.attitude_fun(v)))),
-        "polish_steps": int(polish),
+        "attitude_residual": float(np.max(np.abs(res))),
+        "polish_steps": steps,
         "wall_time_s": time.perf_counter() - t0,
     }
     return OpenLoopSolution(problem, tr.coefficients(v), problem.duration, diagnostics)

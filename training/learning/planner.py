@@ -201,22 +201,47 @@ def _episode_problem(seed: int, scenario: str) -> Any:
     )
 
 
+def _now() -> str:
+    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+
+
 def _timed(fn: Any) -> tuple[Any, float]:
-    t0 = time.perf_counter()
+    """``fn()`` (None for a ``RuntimeError``) and the CPU time it took (s): on a machine
+    shared with other jobs, this process's CPU time is what the work costs, where its
+    wall time also counts the other jobs' turns."""
+    t0 = time.process_time()
     try:
         out = fn()
     except RuntimeError:
         out = None
-    return out, time.perf_counter() - t0
+    return out, time.process_time() - t0
 
 
-def plan_comparison(seeds: list[int], scenario: str, model: PlanModel) -> list[dict[str, Any]]:
-    """Per slew: min m (3001 samples) and planning time of each planner."""
+def _inference_cpu_time(model: PlanModel, problem: Any, repeats: int = 1000) -> float:
+    """CPU time (s) of one slew's features and forward pass, the mean of ``repeats``."""
+    from baselines.plan_dataset import slew_features
+
+    t0 = time.process_time()
+    for _ in range(repeats):
+        model.predict(slew_features(problem.initial_attitude, problem.initial_gimbal_angles))
+    return (time.process_time() - t0) / repeats
+
+
+def plan_comparison(
+    seeds: list[int], scenario: str, model: PlanModel, cache: Path | None = None
+) -> list[dict[str, Any]]:
+    """Per slew: min m (3001 samples) and planning time of each planner.
+
+    ``cache``: a JSON file of the optimizers' rows by seed (they do not depend on the
+    model), read if present and written after each slew; the rows record when and
+    where they were measured."""
     from baselines.learned_plan import LearnedPlanPolicy
     from baselines.open_loop import optimize
     from cmg_gym.config import SlewConfig
+    from cmg_gym.io import write_json
 
     config = SlewConfig(scenario=scenario)
+    known = json.loads(cache.read_text()) if cache is not None and cache.exists() else {}
     rows = []
     for seed in seeds:
         problem = _episode_problem(seed, scenario)
@@ -226,13 +251,20 @@ def plan_comparison(seeds: list[int], scenario: str, model: PlanModel) -> list[d
             (sol, reason), dt = _timed(lambda pol=pol, p=problem: pol.learned_solution(p))
             row[f"{name}_min_m"] = sol.min_singularity_measure()
             row[f"{name}_time_s"] = dt
-            row[f"{name}_inference_s"] = pol.inference_times[-1]
+            row[f"{name}_inference_s"] = _inference_cpu_time(model, problem)
             row[f"{name}_residual"] = sol.boundary_residuals()["final_attitude"]
             row[f"{name}_rejected"] = reason
-        for name, kwargs in (("reference", {"starts": 4, "refine": 1}), ("multistart", {})):
-            sol, dt = _timed(lambda kw=kwargs, p=problem: optimize(p, seed=0, **kw))
-            row[f"{name}_min_m"] = None if sol is None else sol.min_singularity_measure()
-            row[f"{name}_time_s"] = dt
+        key = f"{scenario}/{seed}"
+        if key not in known:
+            entry = {"measured_utc": _now()}
+            for name, kwargs in (("reference", {"starts": 4, "refine": 1}), ("multistart", {})):
+                sol, dt = _timed(lambda kw=kwargs, p=problem: optimize(p, seed=0, **kw))
+                entry[f"{name}_min_m"] = None if sol is None else sol.min_singularity_measure()
+                entry[f"{name}_time_s"] = dt
+            known[key] = entry
+            if cache is not None:
+                write_json(cache, known)
+        row.update(known[key])
         rows.append(row)
         print(json.dumps(row), flush=True)
     return rows
@@ -249,13 +281,14 @@ def _closed_loop(
     config = SlewConfig(scenario=scenario)
     kwargs = {"model": model} if name.startswith("learned") else {}
     policy = make_policy(name, config, **kwargs)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     with one_blas_thread(), warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         result = evaluate(policy, scenario, episodes, seed, progress=False, policy_name=name)
     out = {
         "policy": name,
         "wall_time_s": time.perf_counter() - t0,
+        "cpu_time_s": time.process_time() - c0,
         "aggregate": result.aggregate,
         "episodes": result.episodes,
         "warnings": [str(w.message) for w in caught],
@@ -263,6 +296,33 @@ def _closed_loop(
     for attr in ("model_fallbacks", "plan_failures", "plan_times", "inference_times", "events"):
         if hasattr(policy, attr):
             out[attr] = getattr(policy, attr)
+    return out
+
+
+CLOSED_LOOP = ("reference", "reference_replan", "learned_plan", "learned_plan_polished")
+
+
+def one_at_a_time(scenario: str, episodes: int, seed: int, model: PlanModel) -> dict[str, Any]:
+    """CPU time per episode (s) of each policy run one episode at a time (a batch of one,
+    a fresh policy each), over the first ``episodes`` held-out episodes."""
+    from baselines.campaign import one_blas_thread
+    from baselines.evaluation import evaluate
+    from baselines.policies import make_policy
+    from cmg_gym.config import SlewConfig
+
+    out: dict[str, Any] = {"episodes": episodes}
+    for name in ("reference_replan", "learned_plan"):
+        kwargs = {"model": model} if name.startswith("learned") else {}
+        times = []
+        for i in range(episodes):
+            policy = make_policy(name, SlewConfig(scenario=scenario), **kwargs)
+            c0 = time.process_time()
+            with one_blas_thread():
+                evaluate(policy, scenario, 1, seed + i, progress=False)
+            times.append(time.process_time() - c0)
+        out[name] = _stats(np.array(times))
+    if episodes:
+        out["speedup_median"] = out["reference_replan"]["median"] / out["learned_plan"]["median"]
     return out
 
 
@@ -295,7 +355,7 @@ def summarize(report: dict[str, Any]) -> dict[str, Any]:
         np.median(col("multistart_time_s")) / np.median(col("learned_polished_time_s"))
     )
     ref = loop["reference"]
-    for name in ("learned_plan", "learned_plan_polished"):
+    for name in ("reference_replan", "learned_plan", "learned_plan_polished"):
         r = loop[name]
         eps = r["episodes"]
         m = np.array([e["min_singularity_measure"] for e in eps])
@@ -308,7 +368,8 @@ def summarize(report: dict[str, Any]) -> dict[str, Any]:
             "gimbal_drift_deg_max": float(np.max([e["final_gimbal_drift_deg"] for e in eps])),
             "closed_loop_min_m_ratio_to_reference": _stats(m / m_ref),
             "wall_time_s": r["wall_time_s"],
-            "speedup_vs_reference": ref["wall_time_s"] / r["wall_time_s"],
+            "cpu_time_s": r["cpu_time_s"],
+            "speedup_vs_reference_cpu": ref["cpu_time_s"] / r["cpu_time_s"],
             "model_fallbacks": r.get("model_fallbacks"),
         }
     out["reference"] = {
@@ -320,6 +381,7 @@ def summarize(report: dict[str, Any]) -> dict[str, Any]:
             np.median([e["final_gimbal_drift_deg"] for e in ref["episodes"]])
         ),
         "wall_time_s": ref["wall_time_s"],
+        "cpu_time_s": ref["cpu_time_s"],
     }
     return out
 
@@ -341,7 +403,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     seeds = list(range(args.seed, args.seed + args.episodes))
     report: dict[str, Any] = {
         "machine": f"{platform.machine()}, {__import__('os').cpu_count()} cores ({args.machine_note})",
-        "date_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "date_utc": _now(),
         "command": "python -m training.learning.planner " + " ".join(sys.argv[1:]),
         "scenario": args.scenario,
         "seeds": [seeds[0], seeds[-1]],
@@ -351,11 +413,14 @@ def _evaluate(args: argparse.Namespace) -> int:
     from baselines.campaign import one_blas_thread
 
     with one_blas_thread():
-        report["plans"] = plan_comparison(seeds, args.scenario, model)
+        report["plans"] = plan_comparison(seeds, args.scenario, model, args.optimizer_cache)
+    if args.plans_only:
+        write_json(args.json, report)
+        return 0
     report["closed_loop"] = [
-        _closed_loop(name, args.scenario, args.episodes, args.seed, model)
-        for name in ("reference", "learned_plan", "learned_plan_polished")
+        _closed_loop(name, args.scenario, args.episodes, args.seed, model) for name in CLOSED_LOOP
     ]
+    report["one_at_a_time"] = one_at_a_time(args.scenario, args.single, args.seed, model)
     report["summary"] = summarize(report)
     write_json(args.json, report)
     print(json.dumps(report["summary"], indent=2))
@@ -371,20 +436,21 @@ def markdown(report: dict[str, Any]) -> str:
         f"Held-out `{report['scenario']}` slews, env seeds {report['seeds'][0]}-{report['seeds'][1]}; "
         f"{report['machine']}; {report['date_utc']}.",
         "",
-        "| | success | final error p95 (deg) | drift median (deg) | closed-loop min m / reference's (median, worst) | wall time (s) |",
-        "|---|---|---|---|---|---|",
+        "| | success | final error p95 (deg) | drift median (deg) | closed-loop min m / reference's (median, worst) | CPU time (s) | wall time (s) |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for name in ("reference", "learned_plan", "learned_plan_polished"):
+    for name in ("reference",) + CLOSED_LOOP[1:]:
         r = s[name]
         ratio = r.get("closed_loop_min_m_ratio_to_reference", {})
         rr = f"{ratio['median']:.3f}, {ratio['min']:.3f}" if ratio else "1, 1"
         lines.append(
             f"| `{name}` | {100 * r['success_rate']:.0f}% | {r['final_error_deg_p95']:.2e} | "
-            f"{r['gimbal_drift_deg_median']:.2e} | {rr} | {r['wall_time_s']:.1f} |"
+            f"{r['gimbal_drift_deg_median']:.2e} | {rr} | {r['cpu_time_s']:.1f} | "
+            f"{r['wall_time_s']:.1f} |"
         )
     lines += [
         "",
-        "| plan | min m / reference planner's (median, worst) | min m / 32-start optimizer's (median, worst) | planning time median (s) |",
+        "| plan | min m / reference planner's (median, worst) | min m / 32-start optimizer's (median, worst) | planning CPU time median (s) |",
         "|---|---|---|---|",
     ]
     for name in ("learned", "learned_polished"):
@@ -404,6 +470,13 @@ def markdown(report: dict[str, Any]) -> str:
     lines.append(
         f"Network forward pass: median {1e6 * s['learned_inference_s']['median']:.0f} us per slew."
     )
+    single = report.get("one_at_a_time", {})
+    if single.get("episodes"):
+        lines.append(
+            f"One episode at a time ({single['episodes']} episodes, CPU s per episode, median): "
+            f"`reference_replan` {single['reference_replan']['median']:.2f}, `learned_plan` "
+            f"{single['learned_plan']['median']:.2f} ({single['speedup_median']:.1f}x)."
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -430,6 +503,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=7_000_000)
     e.add_argument("--json", type=Path, required=True)
     e.add_argument("--markdown", type=Path, default=None)
+    e.add_argument(
+        "--optimizer-cache", type=Path, default=None,
+        help="JSON of the optimizers' per-slew rows (model-independent): reused if present",
+    )  # fmt: skip
+    e.add_argument("--plans-only", action="store_true", help="skip the closed-loop episodes")
+    e.add_argument("--single", type=int, default=5, help="episodes also run one at a time")
     e.add_argument("--machine-note", default="shared with other jobs at the time")
     e.set_defaults(func=_evaluate)
     return p
