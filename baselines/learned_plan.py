@@ -21,8 +21,9 @@ Policies (``make_policy``):
 * ``learned_plan``: :class:`LearnedPlanPolicy`, the model's plan met onto the target,
   tracked by the reference's own law (Eq. 18 torque, Eq. 19 null motion toward the plan's
   gimbal angles): only :meth:`ReferencePolicy.solve` is replaced;
-* ``learned_plan_polished``: the same plan as the warm start of SLSQP on the same problem
-  (:func:`baselines.open_loop.optimize` with no random start), then tracked.
+* ``learned_plan_polished``: the network's plan as the start of at most 20 SLSQP iterations
+  of the same problem on its own grid (:func:`baselines.open_loop.refine_plan`: the
+  optimizer's phase 2 from that one start), met onto the target, then tracked.
 
 The check. A plan is accepted only if the network's own plan misses the target attitude
 by at most ``max_raw_residual`` (0.1 rad) before it is met onto it (a wrong model's plan
@@ -64,8 +65,8 @@ from safetensors.numpy import save as save_safetensors
 from baselines.open_loop import (
     OpenLoopProblem,
     OpenLoopSolution,
-    optimize,
     plan_from_parameters,
+    refine_plan,
 )
 from baselines.plan_dataset import INPUT_NAMES, slew_features
 from baselines.reference import ReferencePolicy
@@ -256,7 +257,8 @@ class LearnedPlanPolicy(ReferencePolicy):
     ``polish`` (``learned_plan_polished``: SLSQP from the model's plan), ``fallback``
     (``"optimizer"`` or ``"raise"``), ``max_raw_residual`` (rad, the network's plan before
     it is met onto the target), ``max_residual`` (rad) and ``min_measure`` of the check,
-    ``polish_steps`` (quasi-Newton steps onto the target). ``plan_times`` holds each
+    ``polish_steps`` (quasi-Newton steps onto the target), ``polish_iterations`` (the
+    polished policy's SLSQP iteration limit). ``plan_times`` holds each
     plan's wall time (s) and ``inference_times`` the network's alone; ``events`` one
     ``(slew description, reason)`` per rejected plan.
     """
@@ -271,6 +273,7 @@ class LearnedPlanPolicy(ReferencePolicy):
         max_raw_residual: float = MAX_RAW_RESIDUAL,
         min_measure: float = MIN_MEASURE,
         polish_steps: int = 8,
+        polish_iterations: int = 20,
         **kwargs: Any,
     ) -> None:
         super().__init__(*args, **kwargs)
@@ -297,6 +300,7 @@ class LearnedPlanPolicy(ReferencePolicy):
         self.max_raw_residual = float(max_raw_residual)
         self.min_measure = float(min_measure)
         self.polish_steps = int(polish_steps)
+        self.polish_iterations = int(polish_iterations)
         self.model_fallbacks = 0
         self.events: list[tuple[str, str]] = []
         self.plan_times: list[float] = []
@@ -331,13 +335,12 @@ class LearnedPlanPolicy(ReferencePolicy):
         features = slew_features(problem.initial_attitude, problem.initial_gimbal_angles)
         x = self.model.predict(features)
         self.inference_times.append(time.perf_counter() - t0)
-        sol = plan_from_parameters(problem, x, polish=self.polish_steps)
-        raw = float(sol.diagnostics["attitude_residual_before"])
         if self.polish:
-            try:
-                sol = optimize(problem, starts=0, refine=1, initial=sol.coefficients)
-            except RuntimeError:
-                pass  # the unpolished plan is checked (and rejected) below
+            sol = refine_plan(problem, x, maxiter=self.polish_iterations)
+            raw = float(sol.diagnostics["start_attitude_residual"])
+        else:
+            sol = plan_from_parameters(problem, x, polish=self.polish_steps)
+            raw = float(sol.diagnostics["attitude_residual_before"])
         self.plan_times.append(time.perf_counter() - t0)
         if not raw <= self.max_raw_residual:
             # the network's own plan misses the target by far: a wrong or out-of-domain
@@ -347,10 +350,8 @@ class LearnedPlanPolicy(ReferencePolicy):
                 f"the network's plan misses the target by {raw:.3g} rad > {self.max_raw_residual:g}",
             )
         d = sol.diagnostics
-        residual = d.get(
-            "attitude_residual", d.get("constraint_residuals", {}).get("final_attitude")
-        )
-        if residual is None or not residual <= self.max_residual:
+        residual = float(d["attitude_residual"])
+        if not residual <= self.max_residual:
             return sol, f"final-attitude residual {residual:.3g} rad > {self.max_residual:g}"
         m = float(d["grid_min_singularity_measure"])
         if not m >= self.min_measure:

@@ -1066,6 +1066,38 @@ def plan_from_parameters(
     return OpenLoopSolution(problem, tr.coefficients(v), problem.duration, diagnostics)
 
 
+def refine_plan(
+    problem: OpenLoopProblem, parameters: np.ndarray, maxiter: int = 20
+) -> OpenLoopSolution:
+    """At most ``maxiter`` SLSQP iterations of Eq. (8) on ``problem``'s own grid from a plan's
+    free parameters (:func:`plan_parameters`; e.g. a learned plan's): phase 2 of
+    :func:`optimize` from that one start, without phase 1. The result is met onto the
+    target by :func:`plan_from_parameters`; ``diagnostics`` add SLSQP's ``iterations``,
+    ``success`` and ``message``, and the start's ``start_attitude_residual`` (rad).
+    ``ValueError`` (naming ``parameters``) for a wrong shape or non-finite values."""
+    t0 = time.perf_counter()
+    maxiter = _count(maxiter, "maxiter", 1)
+    tr = _Transcription(problem)
+    x = np.asarray(parameters, dtype=np.float64).reshape(-1)
+    if x.shape != (tr.nx,) or not np.all(np.isfinite(x)):
+        raise ValueError(
+            f"parameters: expected {tr.nx} finite numbers, got shape {np.shape(parameters)}"
+        )
+    v0 = tr.initial(np.clip(x, -_X_BOUND, _X_BOUND))
+    start = float(np.max(np.abs(tr.attitude_fun(v0))))
+    run = _run(tr, v0, FINE_FTOL, maxiter)
+    sol = plan_from_parameters(problem, run.variables[: tr.nx])
+    sol.diagnostics.update(
+        method="SLSQP",
+        iterations=run.iterations,
+        success=run.success,
+        message=run.message,
+        start_attitude_residual=start,
+        wall_time_s=time.perf_counter() - t0,
+    )
+    return sol
+
+
 # ---------------------------------------------------------------------------
 # The shipped paper solution
 # ---------------------------------------------------------------------------

@@ -17,7 +17,7 @@ from baselines.learned_plan import (
     PlanModel,
     shipped_model,
 )
-from baselines.open_loop import plan_from_parameters
+from baselines.open_loop import optimize, plan_from_parameters
 from baselines.plan_dataset import (
     PlanDataset,
     PlanSettings,
@@ -173,3 +173,20 @@ def test_learned_plan_evaluates_without_torch(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert json.loads(out.read_text())["success"]
     assert MODEL_FILE.exists()
+
+
+def test_the_polished_plan_is_at_least_as_good_and_on_target():
+    # a slew whose learned plan is short of the optimum (on many, the start's m is the
+    # plan's min m and the learned plan is already optimal)
+    _, q0, sigma0 = draw_slew(10_000_005, PlanSettings())
+    problem = slew_problem(q0, sigma0, PlanSettings())
+    config = SlewConfig(scenario="random")
+    plain = LearnedPlanPolicy.for_config(config, fallback="raise").solve(problem)
+    polished = LearnedPlanPolicy.for_config(config, polish=True, fallback="raise").solve(problem)
+    m0 = plain.diagnostics["grid_min_singularity_measure"]
+    m1 = polished.diagnostics["grid_min_singularity_measure"]
+    assert polished.diagnostics["method"] == "SLSQP" and m1 >= m0 - 1e-9
+    assert polished.boundary_residuals()["final_attitude"] < 1e-6
+    # at the optimum the reference's planner reaches from 4 random starts
+    best = optimize(problem, starts=4, refine=1).diagnostics["grid_min_singularity_measure"]
+    assert m0 < best - 1e-3 and m1 >= best - 1e-4, (m0, m1, best)
