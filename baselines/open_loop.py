@@ -1066,6 +1066,19 @@ def plan_from_parameters(
     return OpenLoopSolution(problem, tr.coefficients(v), problem.duration, diagnostics)
 
 
+def plan_attitude_jacobian(problem: OpenLoopProblem, parameters: np.ndarray) -> np.ndarray:
+    """``d r / d x`` (3, r*4): the final-attitude residual's Jacobian in the free parameters
+    (:func:`plan_parameters`), by the optimizer's batched forward differences. Near a plan
+    that meets the target, ``J dx`` is the attitude a parameter error ``dx`` misses by."""
+    tr = _Transcription(problem)
+    x = np.asarray(parameters, dtype=np.float64).reshape(-1)
+    if x.shape != (tr.nx,) or not np.all(np.isfinite(x)):
+        raise ValueError(
+            f"parameters: expected {tr.nx} finite numbers, got shape {np.shape(parameters)}"
+        )
+    return tr.attitude_jac(tr.initial(x))[:, : tr.nx]
+
+
 def refine_plan(
     problem: OpenLoopProblem, parameters: np.ndarray, maxiter: int = 20
 ) -> OpenLoopSolution:

@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import math
 import platform
 import sys
 import time
@@ -54,9 +55,15 @@ def train_model(
     weight_decay: float = 0.0,
     validation: float = 0.1,
     seed: int = 0,
+    attitude_weight: float = 0.0,
     progress: bool = True,
 ) -> tuple[PlanModel, dict[str, Any]]:
-    """Fit the model on ``data``'s usable rows; returns it and the training record."""
+    """Fit the model on ``data``'s usable rows; returns it and the training record.
+
+    ``attitude_weight`` > 0 adds to the squared parameter error the squared final-attitude
+    miss it linearly causes, ``|J dx|^2`` with ``J`` the label's attitude Jacobian
+    (:func:`baselines.open_loop.plan_attitude_jacobian`), so that the network's own plans
+    land near the target (what the policies' check looks at)."""
     import torch
 
     torch.manual_seed(seed)
@@ -77,6 +84,13 @@ def train_model(
         return torch.tensor((a - m) / s, dtype=torch.float32)
 
     xt, yt = norm(x_all[tr], x_mean, x_std), norm(y_all[tr], y_mean, y_std)
+    jt = None
+    if attitude_weight > 0:
+        # r(x_label + dx) ~ J dx: weigh the parameter errors by what they miss the target
+        # by, in standardized units (J scaled by the outputs' std, normalized to mean 1)
+        jac = attitude_jacobians(data, np.flatnonzero(ok)[tr], progress) * y_std
+        jac /= math.sqrt(np.mean(np.sum(jac**2, axis=1)))
+        jt = torch.tensor(jac, dtype=torch.float32)
     xv, yv = norm(x_all[val], x_mean, x_std), norm(y_all[val], y_mean, y_std)
     sizes = [x_all.shape[1], *hidden, y_all.shape[1]]
     layers: list[Any] = []
@@ -97,7 +111,11 @@ def train_model(
         order = torch.randperm(xt.shape[0], generator=gen)
         for start in range(0, xt.shape[0], batch):
             idx = order[start : start + batch]
-            loss = torch.mean((net(xt[idx]) - yt[idx]) ** 2)
+            err = net(xt[idx]) - yt[idx]
+            loss = torch.mean(err**2)
+            if jt is not None:
+                miss = torch.einsum("bij,bj->bi", jt[idx], err)
+                loss = loss + attitude_weight * torch.mean(torch.sum(miss**2, dim=1))
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -123,7 +141,14 @@ def train_model(
     )  # fmt: skip
     err_val = shipped.predict(x_all[val]) - y_all[val]
     err_tr = shipped.predict(x_all[tr]) - y_all[tr]
+    raw = validation_residuals(data, np.flatnonzero(ok)[val], shipped)
     record = {
+        "validation_network_residual_rad": {
+            "median": float(np.median(raw)),
+            "p90": float(np.percentile(raw, 90)),
+            "p99": float(np.percentile(raw, 99)),
+            "max": float(np.max(raw)),
+        },
         "dataset_digest": data.digest,
         "dataset_settings": data.meta()["settings"],
         "slews": len(data),
@@ -136,6 +161,7 @@ def train_model(
         "batch": int(batch),
         "learning_rate": float(learning_rate),
         "weight_decay": float(weight_decay),
+        "attitude_weight": float(attitude_weight),
         "seed": int(seed),
         "train_rmse": float(np.sqrt(np.mean(err_tr**2))),
         "validation_rmse": float(np.sqrt(np.mean(err_val**2))),
@@ -146,6 +172,35 @@ def train_model(
         "torch": torch.__version__,
     }
     return shipped, record
+
+
+def attitude_jacobians(data: PlanDataset, rows: np.ndarray, progress: bool = True) -> np.ndarray:
+    """The labels' final-attitude Jacobians ``(len(rows), 3, 8)`` in the plan parameters."""
+    from tqdm.auto import tqdm
+
+    from baselines.open_loop import plan_attitude_jacobian
+    from baselines.plan_dataset import slew_problem
+
+    out = np.empty((rows.size, 3, data["parameters"].shape[1]))
+    for k, i in enumerate(tqdm(rows, desc="label Jacobians", disable=not progress)):
+        problem = slew_problem(data["initial_attitude"][i], data["gimbal_angles"][i], data.settings)
+        out[k] = plan_attitude_jacobian(problem, data["parameters"][i])
+    return out
+
+
+def validation_residuals(data: PlanDataset, rows: np.ndarray, model: PlanModel) -> np.ndarray:
+    """The final-attitude residual (rad) of the network's own plan, before it is met onto
+    the target, on dataset ``rows``: what the policies' check compares with
+    ``max_raw_residual``."""
+    from baselines.open_loop import plan_from_parameters
+    from baselines.plan_dataset import slew_problem
+
+    out = np.empty(rows.size)
+    for k, i in enumerate(rows):
+        problem = slew_problem(data["initial_attitude"][i], data["gimbal_angles"][i], data.settings)
+        x = model.predict(data["inputs"][i])
+        out[k] = plan_from_parameters(problem, x, polish=0).diagnostics["attitude_residual_before"]
+    return out
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -161,6 +216,7 @@ def _train(args: argparse.Namespace) -> int:
         learning_rate=args.learning_rate,
         weight_decay=args.weight_decay,
         seed=args.seed,
+        attitude_weight=args.attitude_weight,
     )
     record["data_files"] = [str(p) for p in args.data]
     record["command"] = "python -m training.learning.planner " + " ".join(sys.argv[1:])
@@ -254,6 +310,10 @@ def plan_comparison(
             row[f"{name}_inference_s"] = _inference_cpu_time(model, problem)
             row[f"{name}_residual"] = sol.boundary_residuals()["final_attitude"]
             row[f"{name}_rejected"] = reason
+            d = sol.diagnostics
+            row[f"{name}_network_residual"] = d.get(
+                "start_attitude_residual", d.get("attitude_residual_before")
+            )
         key = f"{scenario}/{seed}"
         if key not in known:
             entry = {"measured_utc": _now()}
@@ -279,8 +339,12 @@ def _closed_loop(
     from cmg_gym.config import SlewConfig
 
     config = SlewConfig(scenario=scenario)
-    kwargs = {"model": model} if name.startswith("learned") else {}
-    policy = make_policy(name, config, **kwargs)
+    kwargs: dict[str, Any] = {"model": model} if name.startswith("learned") else {}
+    if name == UNCHECKED:
+        # what the network's plans do when tracked whatever the check says (only a plan
+        # that cannot be met onto the target still falls back)
+        kwargs.update(max_raw_residual=math.inf, min_measure=0.0)
+    policy = make_policy(name.removesuffix("_unchecked"), config, **kwargs)
     t0, c0 = time.perf_counter(), time.process_time()
     with one_blas_thread(), warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -299,7 +363,8 @@ def _closed_loop(
     return out
 
 
-CLOSED_LOOP = ("reference", "reference_replan", "learned_plan", "learned_plan_polished")
+UNCHECKED = "learned_plan_unchecked"
+CLOSED_LOOP = ("reference", "reference_replan", "learned_plan", "learned_plan_polished", UNCHECKED)
 
 
 def one_at_a_time(scenario: str, episodes: int, seed: int, model: PlanModel) -> dict[str, Any]:
@@ -355,7 +420,7 @@ def summarize(report: dict[str, Any]) -> dict[str, Any]:
         np.median(col("multistart_time_s")) / np.median(col("learned_polished_time_s"))
     )
     ref = loop["reference"]
-    for name in ("reference_replan", "learned_plan", "learned_plan_polished"):
+    for name in CLOSED_LOOP[1:]:
         r = loop[name]
         eps = r["episodes"]
         m = np.array([e["min_singularity_measure"] for e in eps])
@@ -495,6 +560,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--learning-rate", type=float, default=3e-3)
     t.add_argument("--weight-decay", type=float, default=0.0)
     t.add_argument("--seed", type=int, default=0)
+    t.add_argument(
+        "--attitude-weight", type=float, default=0.0,
+        help="weight of the linearized final-attitude miss in the loss (0: parameters only)",
+    )  # fmt: skip
     t.set_defaults(func=_train)
     e = sub.add_parser("evaluate", help="held-out plans and closed-loop episodes")
     e.add_argument("--model", type=Path, default=Path("baselines/data/learned_plan.json"))
