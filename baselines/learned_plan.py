@@ -25,17 +25,23 @@ Policies (``make_policy``):
   of the same problem on its own grid (:func:`baselines.open_loop.refine_plan`: the
   optimizer's phase 2 from that one start), met onto the target, then tracked.
 
-The check. A plan is accepted only if the network's own plan misses the target attitude
-by at most ``max_raw_residual`` (0.1 rad) before it is met onto it (a wrong model's plan
-can be projected onto the target too, and often with a fair min m: measured, 18 of 36
-plans of 3 random-weight models on 12 held-out slews passed the two checks after it), the met plan's
-final-attitude residual is at most ``max_residual`` (1e-6 rad) and its min m on the grid
-at least ``min_measure`` (0.2, the re-planning reference's trigger); a slew outside the model's domain (another maneuver
-time, grid or degree, or a nonzero total momentum, which the dataset never has) is not
-predicted at all. A rejected plan is never tracked silently: with ``fallback="optimizer"``
-(default) the episode is planned by the reference's optimizer instead, a
-:class:`LearnedPlanWarning` names the slew and the reason, and ``model_fallbacks`` and
-``events`` count it; with ``fallback="raise"`` a :class:`LearnedPlanError` is raised.
+The check. A plan is accepted only if
+
+1. the network's own plan misses the target attitude by at most ``max_raw_residual``
+   (0.1 rad) before it is met onto it: a wrong model's plan can be projected onto the
+   target too, often with a fair min m (measured: 18 of 36 plans of 3 random-weight models
+   on 12 held-out slews passed checks 2 and 3);
+2. the met plan's final-attitude residual is at most ``max_residual`` (1e-6 rad);
+3. its min m on the grid is at least ``min_measure`` (0.2, the re-planning reference's
+   trigger).
+
+A slew outside the model's domain (another degree, or a nonzero total momentum, which the
+dataset never has: the capture scenarios) is not predicted at all; another maneuver time
+or grid is refused when the policy is built. A rejected plan is never tracked silently:
+with ``fallback="optimizer"`` (default) the episode is planned by the reference's optimizer
+instead, a :class:`LearnedPlanWarning` names the slew and the reason, and
+``model_fallbacks`` and ``events`` count it; with ``fallback="raise"`` a
+:class:`LearnedPlanError` is raised.
 
 Model file: ``NAME.json`` (metadata) beside ``NAME.safetensors`` (weights), shipped as
 ``baselines/data/learned_plan.{json,safetensors}``. The JSON holds ``format``,
