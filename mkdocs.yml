@@ -79,6 +79,7 @@ nav:
       - Task features and families: tasks.md
       - Benchmark results: benchmark.md
   - The paper's controller: paper.md
+  - The learned planner: learned_plan.md
   - Steering laws: steering.md
   - Agents: agents.md
   - Comparison report: report.md
@@ -118,10 +119,12 @@ nav:
           - api/baselines.evaluation.md
           - api/baselines.families.md
           - api/baselines.feedback.md
+          - api/baselines.learned_plan.md
           - api/baselines.min_time.md
           - api/baselines.min_time_policy.md
           - api/baselines.null_motion.md
           - api/baselines.open_loop.md
+          - api/baselines.plan_dataset.md
           - api/baselines.policies.md
           - api/baselines.policy.md
           - api/baselines.reference.md
@@ -148,6 +151,7 @@ nav:
           - api/training.learning.cluster.md
           - api/training.learning.demos.md
           - api/training.learning.imitation.md
+          - api/training.learning.planner.md
           - api/training.learning.privileged.md
           - api/training.learning.residual.md
           - api/training.learning.rllib.md

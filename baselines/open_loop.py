@@ -66,6 +66,8 @@ FEASIBILITY_TOL = 1e-9
 """Largest final-attitude residual (and rate-limit violation per s of T) of a feasible run."""
 
 _FD_STEP = 1e-7
+_PROJECTION_TOL = 1e-10
+"""Final-attitude residual (rad) at which :func:`plan_from_parameters` stops."""
 _X_BOUND = 5.0
 
 
@@ -992,6 +994,120 @@ def optimize(
     }
     sol = OpenLoopSolution(problem, fine.coefficients(v), best.final_time, diagnostics)
     diagnostics["constraint_residuals"] = sol.boundary_residuals()
+    return sol
+
+
+def plan_parameters(problem: OpenLoopProblem, coefficients: np.ndarray) -> np.ndarray:
+    """The free parameters ``x`` (r*4,) of Eq. (6) coefficients ``(N, 4)``: their least-squares
+    coordinates in the optimizer's scaled basis of the end conditions (Eq. 7, and the gimbals'
+    return), each one radian RMS of gimbal-angle profile, clipped to the optimizer's box.
+
+    Every ``x`` stands for coefficients that meet those linear end conditions exactly, so
+    ``x`` is what a model of the plan predicts (:func:`plan_from_parameters` inverts it)."""
+    return _Transcription(problem).parameters(coefficients)
+
+
+def plan_from_parameters(
+    problem: OpenLoopProblem, parameters: np.ndarray, polish: int = 8
+) -> OpenLoopSolution:
+    """The plan of free parameters ``x`` (:func:`plan_parameters`), met onto the target.
+
+    Zero gimbal rates at both ends (Eq. 7) and the gimbals' return hold by construction:
+    the basis spans only coefficients that meet them. The final attitude, a nonlinear
+    condition of Eq. (5), is met by up to ``polish`` minimum-norm quasi-Newton (Broyden)
+    steps of ``x`` on the problem's grid, to 1e-10 rad, which move the plan as little as
+    possible and do not look at ``m``. (On the solution's finer stored grid
+    the residual then differs by the RK4 error of ``problem.steps`` steps: 2e-8 rad for
+    100 steps on 150 s random slews, at 1/15 of the cost.) ``diagnostics``: the grid's
+    min m, the attitude residual before and after (rad) and the wall time. Raises
+    ``ValueError`` (naming ``parameters``) for a wrong shape or non-finite values.
+    """
+    t0 = time.perf_counter()
+    tr = _Transcription(problem)
+    x = np.asarray(parameters, dtype=np.float64).reshape(-1)
+    if x.shape != (tr.nx,) or not np.all(np.isfinite(x)):
+        raise ValueError(
+            f"parameters: expected {tr.nx} finite numbers, got shape {np.shape(parameters)}"
+        )
+    x = np.clip(x, -_X_BOUND, _X_BOUND)
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        sigma = tr.sigma_stages + tr.g_stages @ x.reshape(tr.r, 4)
+        return attitude_residual(
+            propagate_attitude(problem, sigma, problem.duration), problem.target_attitude
+        )
+
+    res = residual(x)
+    before = float(np.max(np.abs(res)))
+    steps = 0
+    if polish and before > _PROJECTION_TOL:
+        # Broyden steps: the Jacobian by forward differences (one batched propagation of
+        # every perturbation) once, then rank-one secant updates, one propagation per
+        # step; superlinear, where recomputing the Jacobian costs 5 propagations a step.
+        jac = tr.attitude_jac(tr.initial(x))[:, : tr.nx]
+        for steps in range(1, polish + 1):  # noqa: B007 (the count is reported)
+            dx = -jac.T @ np.linalg.solve(jac @ jac.T, res)
+            x = x + dx
+            new = residual(x)
+            if np.max(np.abs(new)) <= _PROJECTION_TOL:
+                res = new
+                break
+            jac = jac + np.outer(new - res - jac @ dx, dx) / (dx @ dx)
+            res = new
+    v = tr.initial(x)
+    diagnostics = {
+        "method": "plan_from_parameters",
+        "grid_min_singularity_measure": float(np.min(tr.measure(v)) + v[tr.nx]),
+        "attitude_residual_before": before,
+        "attitude_residual": float(np.max(np.abs(res))),
+        "polish_steps": steps,
+        "wall_time_s": time.perf_counter() - t0,
+    }
+    return OpenLoopSolution(problem, tr.coefficients(v), problem.duration, diagnostics)
+
+
+def plan_attitude_jacobian(problem: OpenLoopProblem, parameters: np.ndarray) -> np.ndarray:
+    """``d r / d x`` (3, r*4): the final-attitude residual's Jacobian in the free parameters
+    (:func:`plan_parameters`), by the optimizer's batched forward differences. Near a plan
+    that meets the target, ``J dx`` is the attitude a parameter error ``dx`` misses by."""
+    tr = _Transcription(problem)
+    x = np.asarray(parameters, dtype=np.float64).reshape(-1)
+    if x.shape != (tr.nx,) or not np.all(np.isfinite(x)):
+        raise ValueError(
+            f"parameters: expected {tr.nx} finite numbers, got shape {np.shape(parameters)}"
+        )
+    return tr.attitude_jac(tr.initial(x))[:, : tr.nx]
+
+
+def refine_plan(
+    problem: OpenLoopProblem, parameters: np.ndarray, maxiter: int = 20
+) -> OpenLoopSolution:
+    """At most ``maxiter`` SLSQP iterations of Eq. (8) on ``problem``'s own grid from a plan's
+    free parameters (:func:`plan_parameters`; e.g. a learned plan's): phase 2 of
+    :func:`optimize` from that one start, without phase 1. The result is met onto the
+    target by :func:`plan_from_parameters`; ``diagnostics`` add SLSQP's ``iterations``,
+    ``success`` and ``message``, and the start's ``start_attitude_residual`` (rad).
+    ``ValueError`` (naming ``parameters``) for a wrong shape or non-finite values."""
+    t0 = time.perf_counter()
+    maxiter = _count(maxiter, "maxiter", 1)
+    tr = _Transcription(problem)
+    x = np.asarray(parameters, dtype=np.float64).reshape(-1)
+    if x.shape != (tr.nx,) or not np.all(np.isfinite(x)):
+        raise ValueError(
+            f"parameters: expected {tr.nx} finite numbers, got shape {np.shape(parameters)}"
+        )
+    v0 = tr.initial(np.clip(x, -_X_BOUND, _X_BOUND))
+    start = float(np.max(np.abs(tr.attitude_fun(v0))))
+    run = _run(tr, v0, FINE_FTOL, maxiter)
+    sol = plan_from_parameters(problem, run.variables[: tr.nx])
+    sol.diagnostics.update(
+        method="SLSQP",
+        iterations=run.iterations,
+        success=run.success,
+        message=run.message,
+        start_attitude_residual=start,
+        wall_time_s=time.perf_counter() - t0,
+    )
     return sol
 
 

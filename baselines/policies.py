@@ -16,6 +16,9 @@ evaluate` and ``cmg-gym evaluate`` take them as they take a trained agent.
   with or without the null motion of Eq. (19));
 * ``"pinv_fdi"``: the ``pinv`` regulator with stuck-gimbal detection and three-CMG
   steering after it (:class:`FaultTolerantRegulator`);
+* ``"learned_plan"``, ``"learned_plan_polished"``: the reference's tracking of a plan
+  predicted by a network (``baselines.learned_plan.LearnedPlanPolicy``), the second
+  polished by SLSQP from the prediction;
 * ``"reference_replan"``: the same, re-planning Eq. (8) from the measured state when
   the tracking error or ``m`` crosses a threshold
   (``baselines.reference.ReplanningReferencePolicy``);

@@ -147,6 +147,10 @@ def _reference_replan(
     return ReplanningReferencePolicy.for_config(config, null_motion=True, **kwargs)
 
 
+# The paper's maneuver time, the default of Maneuver.duration (150 s).
+_PAPER_MANEUVER_TIME = float(Maneuver.__dataclass_fields__["duration"].default)
+
+
 def _min_time(
     config: SlewConfig, family: Family | None, level: float | None, **kwargs: Any
 ) -> Policy:
@@ -155,9 +159,25 @@ def _min_time(
     from baselines.min_time_policy import MinTimePolicy
 
     on_agile = family is not None and family.name == "agile"
-    # Outside agile: the paper's maneuver time, the default of Maneuver.duration (150 s).
-    maneuver_time = float(level) if on_agile else Maneuver.__dataclass_fields__["duration"].default
+    maneuver_time = float(level) if on_agile else _PAPER_MANEUVER_TIME
     return MinTimePolicy.for_maneuver_time(config, maneuver_time, **kwargs)
+
+
+def _learned_plan(polish: bool) -> Builder:
+    def build(
+        config: SlewConfig, family: Family | None, level: float | None, **kwargs: Any
+    ) -> Policy:
+        """``baselines.learned_plan.LearnedPlanPolicy.for_config`` (the shipped model)."""
+        from baselines.learned_plan import LearnedPlanPolicy
+
+        if family is not None and family.name == "agile" and level != _PAPER_MANEUVER_TIME:
+            raise ValueError(
+                f"level: the learned planner's model was trained on {_PAPER_MANEUVER_TIME:g} s "
+                f"maneuvers; agile level {level:g} s is another maneuver time"
+            )
+        return LearnedPlanPolicy.for_config(config, polish=polish, **kwargs)
+
+    return build
 
 
 _AGILE_PLAN = "on an agile level, a plan (Eq. 8) for its maneuver time, made for the level"
@@ -222,6 +242,20 @@ _BUILTIN = (
         "other than the shipped agile ones need the 'optimal' extra (CasADi)",
         # Only the paper's slew: compare's yaw-offset and random scenarios are not its task.
         compare=False,
+    ),
+    PolicyEntry(
+        "learned_plan",
+        "the reference's tracking (Eqs. 18-19) of a plan predicted by a network from the "
+        "episode's first state (baselines.learned_plan), the optimizer where its check fails",
+        _learned_plan(False),
+        needs="a 150 s maneuver from rest (the model's domain; elsewhere the optimizer plans, "
+        "with a LearnedPlanWarning)",
+    ),
+    PolicyEntry(
+        "learned_plan_polished",
+        "the same, the network's plan polished by at most 20 SLSQP iterations of Eq. (8)",
+        _learned_plan(True),
+        needs="as learned_plan",
     ),
 )
 

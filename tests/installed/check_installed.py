@@ -3,8 +3,8 @@ that holds the wheel and its core dependencies only (``tests/test_installed.py``
 
 Run from a directory outside the repository, so nothing resolves against the source
 tree: every env id (single and batched), the reference on the paper's slew to its
-documented error, a shipped agent evaluated by name, ``cmg-gym evaluate`` and
-``cmg-gym agents``, all without torch. Prints one ``ok <what>`` line per check and
+documented error, the learned planner's shipped model on a random slew, a shipped agent
+evaluated by name, ``cmg-gym evaluate`` and ``cmg-gym agents``, all without torch. Prints one ``ok <what>`` line per check and
 exits non-zero at the first failure, with the failure's message.
 """
 
@@ -71,6 +71,25 @@ def check_reference_on_the_paper_slew() -> None:
     ok(f"reference on the paper slew: final error {error:.2g} deg")
 
 
+def check_learned_plan() -> None:
+    import warnings
+
+    from baselines.evaluation import evaluate
+    from baselines.learned_plan import LearnedPlanWarning
+    from baselines.registry import build_policy
+    from cmg_gym.config import SlewConfig
+
+    config = SlewConfig(scenario="random")
+    with warnings.catch_warnings():
+        # A fallback to the optimizer would hide a broken model: make it an error here.
+        warnings.simplefilter("error", LearnedPlanWarning)
+        policy = build_policy("learned_plan", config)
+        result = evaluate(policy, "random", 1, 0, progress=False)
+    episode = result.episodes[0]
+    assert episode["success"], f"learned_plan missed the random slew: {episode}"
+    ok(f"learned_plan on a random slew: final error {float(episode['final_error_deg']):.2g} deg")
+
+
 def check_shipped_agent_by_name() -> None:
     from baselines.evaluation import evaluate
     from training.agents import load_policy, shipped_names
@@ -118,6 +137,7 @@ CHECKS = {
     "outside": check_outside_the_repo,
     "envs": check_env_ids,
     "reference": check_reference_on_the_paper_slew,
+    "learned_plan": check_learned_plan,
     "agent": check_shipped_agent_by_name,
     "cli": check_cli,
 }

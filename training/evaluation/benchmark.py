@@ -120,6 +120,16 @@ DEFAULT_EXCLUSIONS: dict[str, dict[str, str]] = {
         for name in FAMILIES
         if name != "agile"
     },
+    **{
+        name: {
+            "agile": "its model was trained on 150 s maneuvers only; the shorter maneuver "
+            "times are outside it (the policy refuses them)",
+            "sensing": "the rate noise and bias make the observed total momentum nonzero, "
+            "outside the model's domain: every episode falls back to the optimizer (a "
+            "LearnedPlanWarning each), so the row would be the optimizer's, not the model's",
+        }
+        for name in ("learned_plan", "learned_plan_polished")
+    },
     "reference_replan": {
         "sensing": "the measured attitude bias trips its error trigger from the first step, so "
         "every episode re-plans the whole maneuver (about 4 s of SLSQP each) and again while "

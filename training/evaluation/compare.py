@@ -272,6 +272,7 @@ def compare(
     paper: dict[str, EvaluationResult] = {}
     sweep: dict[str, EvaluationResult] = {}
     per_episode: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    cpu: dict[tuple[str, str], float] = {}  # CPU seconds of each evaluation (one thread)
     # Built for the scenario it acts in: the reference policy tracks the paper's plan
     # on the paper scenarios and plans each episode itself on the others.
     built: dict[tuple[str, str], Policy] = {}
@@ -313,10 +314,12 @@ def compare(
                 )  # fmt: skip
                 continue
             n = 1 if scenario == "paper" else episodes
+            t0 = time.process_time()
             result = evaluate(
                 policy, scenario, n, seed, progress=False, record=scenario == "paper",
                 policy_name=name, env_id=env_id,
             )  # fmt: skip
+            cpu[(name, scenario)] = time.process_time() - t0
             if scenario == "paper":
                 paper[name] = result
             else:
@@ -337,6 +340,7 @@ def compare(
         rows, sweep, agent_paths, names, table, episodes, seed, command,
         os.path.relpath(traj_png, out_dir), os.path.relpath(sweep_png, out_dir),
         time.monotonic() - start, mismatch, seeds,
+        _learned_plan_section(per_episode, cpu, built),
     )  # fmt: skip
     write_text(report, text)
     return {
@@ -422,6 +426,72 @@ def _seed_section(seeds: dict[str, Any]) -> list[str]:
     return lines
 
 
+LEARNED_PLANS = ("learned_plan", "learned_plan_polished")
+PLANNER_YARDSTICK = "reference_replan"
+"""The policy the learned plans are measured against: it plans every episode from its
+first state by the optimizer (Eq. 8) and tracks the plan as they do."""
+
+
+def _learned_plan_section(
+    per_episode: dict[tuple[str, str], list[dict[str, Any]]],
+    cpu: dict[tuple[str, str], float],
+    built: dict[tuple[str, str], Policy],
+) -> list[str]:
+    """The learned plans against the optimizer's on the same episodes: per-episode min m
+    ratio, the model's fallbacks, planning and evaluation CPU time (empty without them)."""
+    names = [n for n in LEARNED_PLANS if (n, "random") in per_episode]
+    if not names or (PLANNER_YARDSTICK, "random") not in per_episode:
+        return []
+    lines = [
+        "## The learned planner",
+        "",
+        f"`learned_plan` tracks a plan predicted by a network from the episode's first state "
+        f"(`baselines.learned_plan`), `learned_plan_polished` the same after at most 20 SLSQP "
+        f"iterations; both are measured here against `{PLANNER_YARDSTICK}`, which plans every "
+        "episode by the optimizer (Eq. 8) and tracks it with the same law. Min m ratio: each "
+        "episode's min m over the yardstick's on the same episode. Fallbacks: episodes whose "
+        "learned plan the policy's check rejected (then the optimizer planned them). CPU "
+        "times are of this run, one BLAS thread; the yardstick's planning is most of its time. "
+        "The model's training slews were drawn as these scenarios draw episode i from seed i "
+        "(slews 0-9999, every 10th as `paper_yaw_offset`), so with this report's default seed "
+        "these rows are in-sample; the held-out study (other seeds, the plans against a "
+        "32-start optimizer, where the model fails, the reproduction of its dataset and "
+        "training) is `docs/learned_plan.md`.",
+        "",
+        "| policy | scenario | min m ratio median | min m ratio worst | fallbacks "
+        "| plan time median (ms) | evaluation CPU (s) | yardstick's CPU (s) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name in names:
+        for scenario in ("paper_yaw_offset", "random"):
+            if (name, scenario) not in per_episode or (
+                PLANNER_YARDSTICK,
+                scenario,
+            ) not in per_episode:
+                continue
+            ratio = np.array(
+                [
+                    e["min_singularity_measure"] / y["min_singularity_measure"]
+                    for e, y in zip(
+                        per_episode[(name, scenario)],
+                        per_episode[(PLANNER_YARDSTICK, scenario)],
+                        strict=True,
+                    )
+                ]
+            )
+            policy = built[(name, scenario)]
+            times = getattr(policy, "plan_times", [])
+            plan_ms = _fmt(1e3 * float(np.median(times))) if times else "-"
+            lines.append(
+                f"| {name} | {scenario} | {_fmt(float(np.median(ratio)))} | "
+                f"{_fmt(float(ratio.min()))} | {getattr(policy, 'model_fallbacks', '-')} | "
+                f"{plan_ms} | {_fmt(cpu[(name, scenario)])} | "
+                f"{_fmt(cpu[(PLANNER_YARDSTICK, scenario)])} |"
+            )
+    lines.append("")
+    return lines
+
+
 def _plain(value: Any) -> Any:
     return value if isinstance(value, (int, float, str, bool, type(None))) else repr(value)
 
@@ -444,6 +514,7 @@ def _report_text(
     wall: float,
     mismatch: dict[str, dict[str, tuple[Any, Any]]],
     seeds: dict[str, Any] | None = None,
+    learned: list[str] | None = None,
 ) -> str:
     by = {(r["policy"], r["scenario"]): r for r in rows}
     cfg = SlewConfig()
@@ -526,6 +597,7 @@ def _report_text(
             "",
         ]
     lines += [
+        *(learned or []),
         *_seed_section(seeds or {}),
         "## Figures",
         "",
