@@ -14,6 +14,7 @@ import time
 import zipfile
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -443,3 +444,56 @@ def test_init_from_mismatches_are_refused_before_any_run_directory(ppo_run, tmp_
     with pytest.raises(ValueError, match="not with --resume"):
         train("ppo", out=ppo_run, resume=True, init_from=ppo_run, progress=False, command="t")
     assert not (tmp_path / "x").exists()
+
+
+# -- residual agents at the task's scale ------------------------------------------------------
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
+def test_a_new_residual_agent_corrects_by_exactly_zero(algo, tmp_path):
+    # The output layer is zeroed (training.learning.train.zero_correction): the agent
+    # starts as its base policy instead of adding a random constant rate bias.
+    cfg = _config(tmp_path, algo, n_timesteps=200 if algo == "ppo" else 1)
+    spec = TrainSpec.from_hyperparams(algo, read_env_config(cfg)[1], residual="pinv")
+    cls = ALGOS[algo]
+    env = gym.make(ENV_ID, **ENV_KWARGS)
+    model = cls("MlpPolicy", env, seed=3, **spec.algo_arguments(env.action_space))
+    obs = np.random.default_rng(0).normal(size=(64, *env.observation_space.shape))
+    before, _ = model.predict(obs, deterministic=True)
+    assert np.abs(before).max() > 1e-6  # a random output layer acts: the check can fail
+    training.learning.train.zero_correction(model)
+    after, _ = model.predict(obs, deterministic=True)
+    # TD3/SAC squash with tanh, PPO's mean is the layer itself: 0 either way
+    np.testing.assert_array_equal(after, np.zeros_like(after))
+    if algo == "td3":
+        for a, b in zip(model.actor.parameters(), model.actor_target.parameters(), strict=True):
+            assert torch.equal(a, b)
+    env.close()
+
+
+def test_critic_warmup_freezes_the_actor_of_a_residual_ppo_run(tmp_path):
+    with pytest.raises(ValueError, match="critic_warmup: expected a whole number"):
+        TrainSpec.from_hyperparams("ppo", {"critic_warmup": -1})
+    with pytest.raises(ValueError, match="critic_warmup: implemented for ppo, not sac"):
+        TrainSpec.from_hyperparams("sac", {"critic_warmup": 2})
+    # 4 envs x 64 steps a rollout, 2 rollouts of warm-up, 3 rollouts: the updates after the
+    # first two move the critic alone, the third the actor too
+    cfg = _config(tmp_path, "ppo", n_timesteps=768, batch_size=256, critic_warmup=2)
+    seen: list[tuple[int, bool, bool]] = []
+
+    class Watch(BaseCallback):
+        def _on_rollout_end(self) -> None:  # after the run's ActorFreeze, before the update
+            params = dict(self.model.policy.named_parameters())
+            seen.append((
+                self.model.num_timesteps,
+                bool(params["action_net.weight"].requires_grad),
+                bool(params["value_net.weight"].requires_grad),
+            ))  # fmt: skip
+
+        def _on_step(self) -> bool:
+            return True
+
+    out = tmp_path / "run"
+    train("ppo", config=cfg, out=out, residual="pinv", eval_episodes=1, progress=False,
+          command="t", callbacks=[Watch()])  # fmt: skip
+    assert seen == [(256, False, True), (512, False, True), (768, True, True)], seen

@@ -230,6 +230,10 @@ class TrainSpec:
     """Learning from an expert before RL (behaviour cloning, DAgger; :mod:`training.learning.imitation`)."""
     action_map: ActionMap = IDENTITY
     """From the agent's output to the env's action (:mod:`training.agents.action_map`)."""
+    critic_warmup: int = 0
+    """PPO rollouts at the start in which only the critic learns (the actor and its
+    exploration frozen): a residual agent's critic learns the base policy's values before
+    the correction moves. With ``imitation``, that section's own ``critic_warmup``."""
 
     @classmethod
     def from_hyperparams(
@@ -309,6 +313,19 @@ class TrainSpec:
             if not action_map.is_identity:
                 # the expert's actions are in the env's units, not the agent's
                 raise ValueError("imitation: not with an action_map (the expert acts in env units)")
+        critic_warmup = hp.pop("critic_warmup", 0)
+        if (
+            isinstance(critic_warmup, bool)
+            or not isinstance(critic_warmup, int)
+            or critic_warmup < 0
+        ):
+            raise ValueError(
+                f"critic_warmup: expected a whole number of rollouts >= 0, got {critic_warmup!r}"
+            )
+        if critic_warmup and algo != "ppo":
+            raise ValueError(f"critic_warmup: implemented for ppo, not {algo}")
+        if critic_warmup and imitation is not None:
+            raise ValueError("critic_warmup: give it in the imitation section with imitation")
         noise_type, noise_std = hp.pop("noise_type", None), hp.pop("noise_std", None)
         if noise_type is not None:
             if noise_type != "normal":
@@ -330,6 +347,7 @@ class TrainSpec:
             memory=memory,
             imitation=imitation,
             action_map=action_map,
+            critic_warmup=critic_warmup,
         )
 
     def algo_arguments(self, action_space: Any) -> dict[str, Any]:
@@ -480,6 +498,29 @@ class WallClockLimit(BaseCallback):
         return time.monotonic() - self.start < self.seconds
 
 
+def zero_correction(model: BaseAlgorithm) -> None:
+    """Zero the actor's output layer, so a new residual agent's deterministic correction
+    is exactly 0 and it starts as its base policy: a random initial layer's small
+    correction is a constant rate bias the base's feedback turns into a pointing error
+    (measured: 0.015 deg on the paper's slew at scale 0.005, the reference's own 1e-4). The
+    layer's gradients are not zero, so the correction still learns."""
+    policy = model.policy
+    layer = getattr(policy, "action_net", None)  # PPO, A2C
+    if layer is None:
+        mu = getattr(getattr(policy, "actor", None), "mu", None)  # SAC: Linear; TD3: Sequential
+        linears = [m for m in mu.modules() if isinstance(m, torch.nn.Linear)] if mu else []
+        layer = linears[-1] if linears else None
+    if not isinstance(layer, torch.nn.Linear):
+        raise ValueError(
+            f"residual: cannot find the actor's output layer of {type(model).__name__}"
+        )
+    with torch.no_grad():
+        layer.weight.zero_()
+        layer.bias.zero_()
+    if hasattr(policy, "actor_target"):  # off-policy: the target actor starts equal
+        policy.actor_target.load_state_dict(policy.actor.state_dict())
+
+
 class ActorFreeze(BaseCallback):
     """PPO fine-tuning of a cloned actor: only the critic learns until ``until_steps`` env
     steps (``requires_grad`` off for the actor's parameters and ``log_std``), so the first
@@ -491,7 +532,9 @@ class ActorFreeze(BaseCallback):
         self.until_steps = until_steps
 
     def _set(self) -> None:
-        frozen = self.model.num_timesteps < self.until_steps
+        # called after each rollout, before its update: the update after the k-th rollout
+        # (k rollouts' steps done) is frozen while k rollouts are within the warm-up
+        frozen = self.model.num_timesteps <= self.until_steps
         for name, p in self.model.policy.named_parameters():
             if not name.startswith(("value_net", "mlp_extractor.value_net")):
                 p.requires_grad_(not frozen)
@@ -978,6 +1021,8 @@ def train(
         )
         if start_from is not None:
             start_from.apply(model)
+        elif residual is not None:
+            zero_correction(model)
     demos = None
     if spec.imitation is not None:
         if ckpt is None:
@@ -1008,6 +1053,9 @@ def train(
     ]
     if demos is not None:
         run_callbacks += _fine_tune_callbacks(spec, demos, seed)
+    elif spec.critic_warmup:
+        rollout_steps = int(spec.algo_kwargs.get("n_steps", 2048)) * spec.n_envs
+        run_callbacks.append(ActorFreeze(spec.critic_warmup * rollout_steps))
     if max_minutes is not None:
         # the limit counts the whole run, learning from an expert included
         run_callbacks.append(WallClockLimit(60.0 * max_minutes - (time.monotonic() - began)))
