@@ -108,6 +108,16 @@ def _fault(d: float) -> dict[str, Any]:
     return {"fault": {"probability": 1.0, "time_min": t, "time_max": t}}
 
 
+#: The gimbal_motor family's gimbals: inertia about the gimbal axis (kg m^2) and the rate
+#: loop's bandwidth (rad/s), the values the hardware measurement used (docs/tasks.md).
+GIMBAL_MOTOR = {"gimbal_inertia": 0.5, "rate_loop_bandwidth": 4.0}
+
+
+def _gimbal_motor(u: float) -> dict[str, Any]:
+    # u: the motor's torque limit (N m); 0: the ideal rate servo of the nominal env
+    return {} if u == 0 else {"actuator": {**GIMBAL_MOTOR, "max_gimbal_torque": u}}
+
+
 def _agile(t: float) -> dict[str, Any]:
     return {"horizon": t + 50.0}
 
@@ -167,6 +177,20 @@ FAMILIES: dict[str, Family] = {
             quick_levels=(0.0, 2.0),
         ),
         Family(
+            "gimbal_motor",
+            "each gimbal has 0.5 kg m^2 about its axis and a rate-loop motor (4 rad/s) whose "
+            "torque is limited to u N m; the motor also carries the gyroscopic load the body "
+            "rate puts on its gimbal, so a weak motor lets the gimbal rates fall behind the "
+            "commands (level 0: the ideal rate servo, no gimbal dynamics; mounting "
+            "misalignment up to 5 deg broke no classical policy, so it has no family)",
+            "motor torque limit u (N m; 0: ideal rate servo)",
+            (0.0, 30.0, 10.0, 5.0, 2.0),
+            "paper_yaw_offset",
+            _gimbal_motor,
+            {"max_yaw_offset_deg": 20.0},
+            quick_levels=(0.0, 5.0),
+        ),
+        Family(
             "fault",
             "one gimbal (drawn per episode) sticks d s before the end of the 150 s maneuver "
             "and stays to the end: three CMGs, no null space",
@@ -216,6 +240,10 @@ TUNED_GAINS: dict[str, dict[str, Any]] = {
     "actuator": {"k": 0.02, "k1": 0.2},
     # Three CMGs: a lower momentum budget keeps far from the reduced envelope.
     "fault": {"momentum_fraction": 0.25},
+    # A lower momentum budget lowers the body rate and so the motors' gyroscopic load, but
+    # measured on 8 episodes at 5 N m it did worse (0.25: 2/8, 0.15: 0/8, against the
+    # paper's gains' 7/8; 0.15 does not finish in time): the paper's gains.
+    "gimbal_motor": {},
     "yaw_offset": {},
 }
 """Per family, the gains of ``gsr_tuned`` (:class:`baselines.policies.RegulatorPolicy`

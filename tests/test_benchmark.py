@@ -235,7 +235,7 @@ def test_default_exclusions_and_explicit_policies():
     # with --policy runs it everywhere, at the default set's place.
     default = {s.name: s for s in _policies(None, False, None, False)}
     assert list(default) == list(CLASSICAL)
-    assert set(default["reference_replan"].excluded) == {"sensing", "fault"}
+    assert set(default["reference_replan"].excluded) == {"sensing", "fault", "gimbal_motor"}
     assert not default["reference"].excluded
     named = _policies(None, False, ["reference_replan"], False)
     assert [s.name for s in named] == list(CLASSICAL)
@@ -272,3 +272,44 @@ def test_plot_lines_group_agents_by_seed_but_not_classical_policies():
         "sac_residual": ["sac_residual"],
         "reference_s1": ["reference_s1"],
     }
+
+
+def test_the_gimbal_motor_family_limits_the_motor_torque():
+    # Level 0 is the ideal servo (checked above); the others give each gimbal its inertia
+    # and a motor limited to the level's torque, and a weak motor breaks the local law.
+    fam = FAMILIES["gimbal_motor"]
+    env = gym.make("CMGSlew-v1", scenario=fam.scenario, **fam.kwargs(5.0))
+    actuator = env.unwrapped.config.actuator
+    assert (actuator.gimbal_inertia, actuator.max_gimbal_torque) == (0.5, 5.0)
+    strong = run_level(classical_spec("pinv"), fam, 30.0, 2, DEFAULT_SEED)
+    weak = run_level(classical_spec("pinv"), fam, 2.0, 2, DEFAULT_SEED)
+    assert strong["success_rate"] == 1.0 and weak["success_rate"] == 0.0
+
+
+def test_a_family_whose_levels_are_not_monotonic_is_drawn_in_order(tmp_path, monkeypatch):
+    import matplotlib.pyplot as plt
+
+    from training.evaluation.plots import plot_family
+
+    levels = [0.0, 30.0, 10.0, 5.0]
+    report = {
+        "episodes": 2,
+        "seed": 0,
+        "families": {"m": {"levels": levels, "parameter": "u (N m)"}},
+        "policies": {"a": {"kind": "classical"}},
+        "results": [_entry("a", "m", lv, s) for lv, s in zip(levels, (1, 1, 0.5, 0), strict=True)],
+    }
+    seen = {}
+    real_savefig = plt.Figure.savefig
+
+    def keep(fig, *args, **kwargs):
+        ax = fig.axes[1]
+        seen["ticks"] = list(ax.get_xticks())
+        seen["labels"] = [t.get_text() for t in ax.get_xticklabels()]
+        seen["x"] = list(fig.axes[0].lines[0].get_xdata())
+        return real_savefig(fig, *args, **kwargs)
+
+    monkeypatch.setattr(plt.Figure, "savefig", keep)
+    plot_family(report, "m", tmp_path / "m.png")
+    assert seen["ticks"] == [0.0, 1.0, 2.0, 3.0] == seen["x"]
+    assert seen["labels"] == ["0", "30", "10", "5"]

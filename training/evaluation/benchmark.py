@@ -135,6 +135,8 @@ DEFAULT_EXCLUSIONS: dict[str, dict[str, str]] = {
         "every episode re-plans the whole maneuver (about 4 s of SLSQP each) and again while "
         "the bias persists: a level of 20 episodes took 74 s at 0.25 deg and 210 s at 1 deg"
         + _OVER_BUDGET,
+        "gimbal_motor": "from a 10 N m motor on the gimbal rates fall behind the plan and it "
+        "re-plans to the end of every episode: 8 episodes at each level took 430 s" + _OVER_BUDGET,
         "fault": "with a gimbal stuck the plan cannot be followed: it re-plans every 10-15 s "
         "to the end of every episode (12-13 times at a 75 s lead), 20-120 s per level"
         + _OVER_BUDGET,

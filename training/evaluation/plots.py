@@ -39,6 +39,11 @@ def plot_family(report: dict[str, Any], family: str, path: str | os.PathLike[str
     index = result_index(report)
     info = report["families"][family]
     levels = np.array([float(x) for x in info["levels"]])
+    steps = np.diff(levels)
+    monotonic = bool(np.all(steps > 0) or np.all(steps < 0))
+    # a family whose level 0 is not on its scale (gimbal_motor: 0 is the ideal servo, then
+    # torque limits from high to low) is drawn at evenly spaced levels, in order
+    x = levels if monotonic else np.arange(levels.size, dtype=float)
     names = [n for n in report["policies"] if any((n, family, lv) in index for lv in levels)]
     kinds = {n: report["policies"][n]["kind"] for n in names}
     groups = seed_groups(names, kinds)
@@ -69,14 +74,14 @@ def plot_family(report: dict[str, Any], family: str, path: str | os.PathLike[str
                 with warnings.catch_warnings():  # all-NaN columns: every seed raised there
                     warnings.simplefilter("ignore", RuntimeWarning)
                     low, high = np.nanmin(values, axis=0), np.nanmax(values, axis=0)
-                ax.fill_between(levels, low, high, color=color, alpha=0.12, lw=0)
+                ax.fill_between(x, low, high, color=color, alpha=0.12, lw=0)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            axes[0].plot(levels, np.median(success, axis=0) + offsets[k], label=label, **style)
-            axes[1].plot(levels, np.nanmedian(measure, axis=0), **style)
+            axes[0].plot(x, np.median(success, axis=0) + offsets[k], label=label, **style)
+            axes[1].plot(x, np.nanmedian(measure, axis=0), **style)
         raised = ~ok.all(axis=0)
         if raised.any():
-            axes[0].plot(levels[raised], np.median(success, axis=0)[raised] + offsets[k], "x",
+            axes[0].plot(x[raised], np.median(success, axis=0)[raised] + offsets[k], "x",
                          color=color, ms=9, mew=2)  # fmt: skip
     axes[0].set_ylabel("success rate (%)\n(lines offset by up to +-2 points)")
     axes[0].set_ylim(-5, 105)
@@ -97,16 +102,17 @@ def plot_family(report: dict[str, Any], family: str, path: str | os.PathLike[str
     axes[1].set_ylabel("min m over episodes")
     axes[1].set_ylim(bottom=0)
     axes[1].set_xlabel(
-        info["parameter"] + (" (harder to the right)" if levels[-1] < levels[0] else "")
+        info["parameter"]
+        + (" (harder to the right)" if levels[-1] < levels[0] or not monotonic else "")
     )
     positive = levels[levels > 0]
-    if positive.size and positive.max() / positive.min() >= 20:
+    if monotonic and positive.size and positive.max() / positive.min() >= 20:
         # Levels spanning decades (disturbance torques): linear near 0, logarithmic above.
         axes[1].set_xscale("symlog", linthresh=float(positive.min()))
         axes[1].set_xlim(levels.min() - 0.2 * positive.min(), 1.15 * levels.max())
 
-    axes[1].set_xticks(levels, [f"{lv:g}" for lv in levels])
-    if levels[-1] < levels[0]:
+    axes[1].set_xticks(x, [f"{lv:g}" for lv in levels])
+    if monotonic and levels[-1] < levels[0]:
         axes[1].invert_xaxis()
     for ax in axes:
         ax.grid(True, alpha=0.3)

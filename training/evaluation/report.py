@@ -401,7 +401,8 @@ def protocol_text(report: dict[str, Any]) -> list[str]:
         "",
         "To place a new method on these maps, run it on exactly this grid:",
         "",
-        "- **Families and levels**: all seven families of `baselines.families.FAMILIES`, every "
+        f"- **Families and levels**: all {len(report['families'])} families of "
+        "`baselines.families.FAMILIES`, every "
         "level of each (the table above; level 0 is the nominal task). Each level is "
         "`family.kwargs(level)` as env keyword arguments on `family.scenario`, with the "
         "per-episode reset options `family.options(level, episodes)` where the family has "
