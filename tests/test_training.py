@@ -365,7 +365,9 @@ def test_resume_after_sigkill_restores_the_checkpoint(tmp_path, monkeypatch, cap
 
     probe = RestoredState()
     monkeypatch.setattr(
-        training.learning.train, "train", functools.partial(training.learning.train.train, callbacks=[probe])
+        training.learning.train,
+        "train",
+        functools.partial(training.learning.train.train, callbacks=[probe]),
     )
     argv = ["train", "--algo", algo, "--out", str(out), "--resume"]
     argv += ["--timesteps", str(target), "--no-progress"]
@@ -497,3 +499,24 @@ def test_critic_warmup_freezes_the_actor_of_a_residual_ppo_run(tmp_path):
     train("ppo", config=cfg, out=out, residual="pinv", eval_episodes=1, progress=False,
           command="t", callbacks=[Watch()])  # fmt: skip
     assert seen == [(256, False, True), (512, False, True), (768, True, True)], seen
+
+
+SHIPPED_CONFIGS = sorted(
+    p
+    for p in (Path(__file__).parent.parent / "training" / "configs").glob("*.yml")
+    if not p.name.startswith("tune_")  # search spaces, tested in test_tune
+)
+
+
+@pytest.mark.parametrize("path", SHIPPED_CONFIGS, ids=lambda p: p.name)
+def test_every_shipped_config_builds_its_training_spec(path):
+    # A key the trainer does not know, or a value it refuses, fails here rather than
+    # minutes into somebody's run.
+    algo = path.name.split("_")[0].removesuffix(".yml")
+    env_id, hp = read_env_config(path)
+    spec = TrainSpec.from_hyperparams(algo, hp, env_id=env_id)
+    assert spec.env_id == env_id
+    # RL steps, or none after learning from an expert (the students)
+    assert spec.n_timesteps > 0 or (spec.n_timesteps == 0 and spec.imitation is not None)
+    if "residual" in path.name:
+        assert spec.residual is not None and 0 < spec.residual_scale <= 1
