@@ -31,6 +31,7 @@ from training.agents.action_map import (
 from training.agents.export import INPUT_NAME, export_onnx
 from training.agents.format import (
     AGENT_FILE,
+    FORMAT_VERSION,
     ObsNormalization,
     agent_json,
     export_agent,
@@ -188,9 +189,9 @@ def test_a_bad_map_in_an_agent_file_is_refused_in_one_line(entry, field, tmp_pat
 def test_a_format_version_beyond_this_reader_is_refused(tmp_path):
     out = shutil.copytree(DATA / "td3", tmp_path / "td3")
     meta = json.loads((out / AGENT_FILE).read_text())
-    meta["format_version"] = 3
+    meta["format_version"] = FORMAT_VERSION + 1
     (out / AGENT_FILE).write_text(json.dumps(meta))
-    with pytest.raises(ValueError, match="format_version 3 is not supported"):
+    with pytest.raises(ValueError, match=f"format_version {FORMAT_VERSION + 1} is not supported"):
         read_agent_files(out)
 
 

@@ -162,6 +162,7 @@ def convert(
             residual=record.residual if record is not None else None,
             residual_scale=record.residual_scale if record is not None else None,
             action_map=record.action_map if record is not None else None,
+            residual_projection=record.residual_projection if record is not None else None,
         )
     except ValueError as exc:
         raise ValueError(f"convert: {files.model}: {exc}") from None

@@ -16,11 +16,13 @@ output                 ``action``: float32, ``[batch, *action_shape]``, the dete
                        action in the env's action box (the agent's action map
                        applied); for a residual agent ``residual_action``, the correction
                        ``a_rl`` (mapped): the flight code adds it to its base law as
-                       ``clip(a_base + scale * a_rl, -1, 1)``
+                       ``clip(a_base + scale * a_rl, -1, 1)`` (``a_rl`` first projected
+                       onto the CMG Jacobian's null vector for ``residual_projection``
+                       ``"null"``, :func:`training.agents.residual.project`)
 metadata_props         ``format`` (``cmg-gym-agent-onnx``), ``algo``, ``env_id``,
                        ``env_kwargs`` (JSON), ``residual``, ``residual_scale``,
                        ``num_timesteps``, ``memory``, ``action_map`` (JSON; absent for
-                       the identity)
+                       the identity), ``residual_projection`` (absent for ``"none"``)
 =====================  ===============================================================
 
 An agent with a memory (:mod:`training.agents.memory`) reads its memory's input: ``observation``
@@ -221,6 +223,8 @@ def onnx_model(policy: AgentPolicy) -> Any:
     }
     if not amap.is_identity:  # an identity agent's graph stays what it was, to the byte
         props["action_map"] = json.dumps(action_map_json(amap), sort_keys=True)
+    if meta.residual_projection != "none":
+        props["residual_projection"] = meta.residual_projection
     helper.set_model_props(model, props)
     onnx.checker.check_model(model, full_check=True)
     return model
@@ -346,6 +350,12 @@ def run(args: argparse.Namespace) -> int:
                 f"note: a residual agent: {o['output']!r} is the correction; the action is "
                 f"clip(a_{meta.residual} + {meta.residual_scale:g} * {o['output']}, -1, 1)"
             )
+            if meta.residual_projection == "null":
+                print(
+                    f"note: {o['output']!r} is projected before it is added: onto the null "
+                    "vector of the CMG Jacobian at the observed gimbal angles "
+                    "(training.agents.residual.project)"
+                )
     if args.json:
         print(f"wrote {write_json(args.json, report)}")
     return 0

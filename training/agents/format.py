@@ -12,7 +12,9 @@ code it names. An agent directory in this format holds instead:
                             constructor arguments: ``net_arch``, ``activation_fn`` by name,
                             ...), ``observation_space`` and ``action_space`` (Box: shape,
                             dtype, low, high), ``num_timesteps``, ``residual`` (base policy
-                            name or null), ``residual_scale`` and ``memory`` (null, or a kind
+                            name or null), ``residual_scale``, ``residual_projection``
+                            (``"null"``: the correction is torque-free gimbal motion;
+                            absent means ``"none"``) and ``memory`` (null, or a kind
                             of :mod:`training.agents.memory`: ``"first_observation"``, the
                             network reads ``[obs, first obs of the episode]``; ``"history"``,
                             the last observations; absent means null) and
@@ -63,6 +65,7 @@ from safetensors.numpy import save as save_safetensors
 from cmg_gym.io import atomic_write, jsonable, write_json
 from training.agents.action_map import IDENTITY, ActionMap, action_map_json, parse_action_map
 from training.agents.memory import check_memory
+from training.agents.residual import check_projection
 
 if TYPE_CHECKING:
     import torch
@@ -71,12 +74,13 @@ if TYPE_CHECKING:
     from stable_baselines3.common.vec_env import VecNormalize
 
 FORMAT = "cmg-gym-agent"
-FORMAT_VERSION = 2
-"""The newest version this cmg-gym writes and reads. Version 2 adds ``action_map``; an
-agent with the identity map is still written as version 1, the same bytes as before, so
-that older readers keep loading it, while an agent with a map is version 2, which older
-readers refuse with their one-line error instead of ignoring the key and acting wrongly."""
-FORMAT_VERSIONS = (1, 2)
+FORMAT_VERSION = 3
+"""The newest version this cmg-gym writes and reads. Version 2 adds ``action_map``,
+version 3 ``residual_projection``; an agent is written with the oldest version that holds
+it (the identity map and no projection: version 1, the same bytes as before), so that
+older readers keep loading what they can act on and refuse the rest with their one-line
+error instead of ignoring a key and acting wrongly."""
+FORMAT_VERSIONS = (1, 2, 3)
 """The versions :func:`read_agent_files` reads."""
 AGENT_FILE = "agent.json"
 WEIGHTS_FILE = "policy.safetensors"
@@ -235,6 +239,8 @@ class AgentMetadata:
     action_map: ActionMap = IDENTITY
     """``a_env = f(a_agent)``, applied after the actor's squashing or clipping
     (:mod:`training.agents.action_map`); the identity for agents that record none."""
+    residual_projection: str = "none"
+    """A residual agent's correction projection (:data:`training.agents.residual.PROJECTIONS`)."""
 
 
 # -- writing -----------------------------------------------------------------------------
@@ -305,6 +311,7 @@ def agent_json(
     residual_scale: float | None = None,
     memory: str | None = None,
     action_map: ActionMap | dict[str, Any] | None = None,
+    residual_projection: str | None = None,
 ) -> dict[str, Any]:
     """The contents of ``agent.json``; ``ValueError`` for an unknown algo, arguments that
     are not plain data or name a class outside the allowlists, spaces that are not Box,
@@ -317,9 +324,15 @@ def agent_json(
     mapped = action_map_json(parse_action_map(action_map, "export: action_map"))
     if mapped is not None:
         _check_unit_box(action_space, "export: action_map")
+    projection = check_projection(
+        "none" if residual_projection is None else residual_projection,
+        "export: residual_projection",
+    )
+    if projection != "none" and residual is None:
+        raise ValueError("export: residual_projection: only for a residual agent")
     meta = {
         "format": FORMAT,
-        "format_version": 1 if mapped is None else FORMAT_VERSION,
+        "format_version": 3 if projection != "none" else (1 if mapped is None else 2),
         "algo": algo,
         "env_id": env_id,
         "env_kwargs": env_kwargs,
@@ -334,6 +347,8 @@ def agent_json(
     }
     if mapped is not None:
         meta["action_map"] = mapped
+    if projection != "none":
+        meta["residual_projection"] = projection
     return meta
 
 
@@ -380,6 +395,7 @@ def export_agent(
     residual_scale: float | None = None,
     memory: str | None = None,
     action_map: ActionMap | dict[str, Any] | None = None,
+    residual_projection: str | None = None,
 ) -> Path:
     """Write ``policy`` (an SB3 policy of ``algo``) to ``out_dir`` in this format (see
     :func:`write_agent_files`); ``action_map``: the map the agent was trained with (its
@@ -403,6 +419,7 @@ def export_agent(
         residual_scale=residual_scale,
         memory=memory,
         action_map=action_map,
+        residual_projection=residual_projection,
     )
     state = {k: v.detach().cpu().numpy() for k, v in policy.state_dict().items()}
     return write_agent_files(out_dir, meta, state, normalization)
@@ -627,6 +644,11 @@ def read_agent_files(
         or not isinstance(scale, (int, float))
     ):
         raise ValueError(f"policy: {meta_path}: a residual agent needs a base name and a scale")
+    projection = check_projection(
+        meta.get("residual_projection", "none"), f"policy: {meta_path}: residual_projection"
+    )
+    if projection != "none" and residual is None:
+        raise ValueError(f"policy: {meta_path}: residual_projection without a residual base")
     steps = meta.get("num_timesteps", 0)
     if isinstance(steps, bool) or not isinstance(steps, int):
         raise ValueError(f"policy: {meta_path}: num_timesteps must be an integer")
@@ -667,6 +689,7 @@ def read_agent_files(
         source=str(agent_dir),
         policy_kwargs=kwargs,
         action_map=action_map,
+        residual_projection=projection,
     )
     return metadata, state, normalization
 
@@ -706,6 +729,7 @@ def model_exporter(
     scale: float | None,
     memory: str | None = None,
     action_map: ActionMap | None = None,
+    residual_projection: str | None = None,
 ) -> Callable[[BaseAlgorithm, str | Path], Path]:
     """``export(model, out_dir)`` for the models of one run: its policy, its
     ``VecNormalize`` statistics and the run's env, residual, memory and action map."""
@@ -723,6 +747,7 @@ def model_exporter(
             residual_scale=scale,
             memory=memory,
             action_map=action_map,
+            residual_projection=residual_projection,
         )
 
     return export

@@ -321,6 +321,7 @@ def _sb3_agent(
         num_timesteps=int(model.num_timesteps),
         residual=record.residual if record is not None else None,
         residual_scale=record.residual_scale if record is not None else None,
+        residual_projection=(record.residual_projection if record is not None else None) or "none",
         source=str(path),
         trusted=True,
         policy_kwargs=policy_kwargs_json(policy),
@@ -524,8 +525,9 @@ def load_policy(
     if meta.residual is None:
         return agent
     return ResidualPolicy(
-        make_base_policy(meta.residual, env.config), agent, float(meta.residual_scale)
-    )
+        make_base_policy(meta.residual, env.config), agent, float(meta.residual_scale),
+        projection=meta.residual_projection, cluster=env.config.cluster,
+    )  # fmt: skip
 
 
 # The metadata reader travels with the loader, so that ``cmg-gym evaluate`` finds it

@@ -42,7 +42,7 @@ import yaml
 
 from cmg_gym.io import read_json_object
 from training.agents.action_map import ZOO_WRAPPER, check_action_map
-from training.agents.residual import DEFAULT_SCALE, check_scale
+from training.agents.residual import DEFAULT_SCALE, check_projection, check_scale
 
 RUN_FILE = "run.json"
 CMG_V0 = "CMGSlew-v0"
@@ -65,6 +65,8 @@ class TrainingRecord:
     algo: str | None = None
     residual: str | None = None
     residual_scale: float | None = None
+    residual_projection: str | None = None
+    """A cmg-gym run's residual correction projection (``None``: not recorded, ``"none"``)."""
     normalize_obs: bool | None = None
     """Whether the run normalized observations (``None``: not recorded)."""
     action_map: dict[str, Any] | None = None
@@ -271,6 +273,9 @@ def run_record(path: Path) -> TrainingRecord | None:
     scale = run.get("residual_scale")
     if residual is not None and (isinstance(scale, bool) or not isinstance(scale, (int, float))):
         raise ValueError(f"policy: {path}: residual {residual!r} needs a numeric residual_scale")
+    projection = run.get("residual_projection")
+    if residual is not None and projection is not None:
+        projection = check_projection(projection, f"policy: {path}: residual_projection")
     algo = run.get("algo")
     action_map = run.get("action_map")
     if action_map is not None:
@@ -282,6 +287,7 @@ def run_record(path: Path) -> TrainingRecord | None:
         algo=algo if isinstance(algo, str) else None,
         residual=residual,
         residual_scale=float(scale) if residual is not None else None,
+        residual_projection=projection if residual is not None else None,
         action_map=action_map,
     )
 

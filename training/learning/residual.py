@@ -27,20 +27,26 @@ from baselines.policy import Policy
 from cmg_gym.config import SlewConfig
 from training.agents.residual import (  # re-exported: the torch-free half of residual RL
     DEFAULT_SCALE,
+    PROJECTIONS,
     ResidualPolicy,
+    check_projection,
     check_scale,
     combine,
     make_base_policy,
+    project,
 )
 
 __all__ = [
     "DEFAULT_SCALE",
+    "PROJECTIONS",
     "ResidualPolicy",
     "ResidualVecEnv",
     "ResidualWrapper",
+    "check_projection",
     "check_scale",
     "combine",
     "make_base_policy",
+    "project",
 ]
 
 
@@ -48,14 +54,21 @@ class ResidualWrapper(gym.Wrapper):
     """One ``CMGSlew-v0`` env whose action is a correction on ``base``'s action.
 
     ``base`` is a policy name (see :func:`make_base_policy`) or a ``Policy``; ``scale``
-    bounds the correction. Observation and action spaces are the env's.
+    bounds the correction; ``projection`` (:data:`PROJECTIONS`) restricts it, ``"null"`` to
+    torque-free gimbal motion of the env's nominal cluster. Observation and action spaces
+    are the env's.
     """
 
     def __init__(
-        self, env: gym.Env, base: str | Policy = "reference", scale: float = DEFAULT_SCALE
+        self,
+        env: gym.Env,
+        base: str | Policy = "reference",
+        scale: float = DEFAULT_SCALE,
+        projection: str = "none",
     ):
         super().__init__(env)
         self.scale = check_scale(scale)
+        self.projection = check_projection(projection)
         self.base_name = base if isinstance(base, str) else type(base).__name__
         self.base = make_base_policy(base, env.unwrapped.config) if isinstance(base, str) else base
         self._obs: np.ndarray | None = None
@@ -73,7 +86,11 @@ class ResidualWrapper(gym.Wrapper):
             self._obs[None, :], episode_start=np.array([self._start]), deterministic=True
         )
         shape = self.env.action_space.shape
-        a = combine(a_base[0], np.asarray(action, dtype=np.float64).reshape(shape), self.scale)
+        a_rl = np.asarray(action, dtype=np.float64).reshape(shape)
+        if self.projection != "none":
+            cluster = self.env.unwrapped.config.cluster
+            a_rl = project(a_rl, self._obs, self.projection, cluster)
+        a = combine(a_base[0], a_rl, self.scale)
         obs, reward, terminated, truncated, info = self.env.step(a)
         self._obs, self._start = obs, False
         info["base_action"] = a_base[0]
@@ -89,9 +106,12 @@ class ResidualVecEnv(VecEnvWrapper):
         config: SlewConfig,
         base: str | Policy = "reference",
         scale: float = DEFAULT_SCALE,
+        projection: str = "none",
     ) -> None:
         super().__init__(venv)
         self.scale = check_scale(scale)
+        self.projection = check_projection(projection)
+        self.cluster = config.cluster
         self.base_name = base if isinstance(base, str) else type(base).__name__
         self.base = make_base_policy(base, config) if isinstance(base, str) else base
         self._obs: np.ndarray | None = None
@@ -109,7 +129,10 @@ class ResidualVecEnv(VecEnvWrapper):
             raise RuntimeError("step_async: call reset() first")
         a_base, _ = self.base.predict(self._obs, episode_start=self._starts, deterministic=True)
         shape = (self.num_envs, *self.action_space.shape)
-        a = combine(a_base, np.asarray(actions).reshape(shape), self.scale)
+        a_rl = np.asarray(actions).reshape(shape)
+        if self.projection != "none":
+            a_rl = project(a_rl, self._obs, self.projection, self.cluster)
+        a = combine(a_base, a_rl, self.scale)
         self.venv.step_async(a)
 
     def step_wait(self) -> VecEnvStepReturn:

@@ -95,7 +95,13 @@ from training.learning.imitation import (
     normalization_of,
     rollout_tasks,
 )
-from training.learning.residual import DEFAULT_SCALE, ResidualVecEnv, ResidualWrapper, check_scale
+from training.learning.residual import (
+    DEFAULT_SCALE,
+    ResidualVecEnv,
+    ResidualWrapper,
+    check_projection,
+    check_scale,
+)
 from training.learning.vec_env import ENV_ID, ActionMapVecEnv, MemoryVecEnv, SB3VecEnv
 
 CONFIG_DIR = Path(__file__).parent.parent / "configs"
@@ -234,6 +240,10 @@ class TrainSpec:
     """PPO rollouts at the start in which only the critic learns (the actor and its
     exploration frozen): a residual agent's critic learns the base policy's values before
     the correction moves. With ``imitation``, that section's own ``critic_warmup``."""
+    residual_projection: str = "none"
+    """What the residual correction may do (:data:`training.agents.residual.PROJECTIONS`):
+    ``"null"`` keeps it to torque-free gimbal motion; the ``projection`` kwarg of the
+    config's residual ``env_wrapper``."""
 
     @classmethod
     def from_hyperparams(
@@ -266,7 +276,7 @@ class TrainSpec:
             raise ValueError(f"normalize: expected bool, dict or string, got {normalize!r}")
         if normalize is not None and "gamma" in hp:
             normalize = {**normalize, "gamma": hp["gamma"]}
-        base, scale = None, DEFAULT_SCALE
+        base, scale, projection = None, DEFAULT_SCALE, "none"
         wrappers = hp.pop("env_wrapper", None)
         items = wrappers if isinstance(wrappers, list) else ([wrappers] if wrappers else [])
         wrapped_map = None
@@ -282,8 +292,18 @@ class TrainSpec:
                     f"env_wrapper: only {RESIDUAL_WRAPPER}, then {ZOO_WRAPPER} last, are "
                     f"supported by cmg-gym train, got {name!r}"
                 )
+            unknown = sorted(set(kwargs or {}) - {"base", "scale", "projection"})
+            if unknown:
+                raise ValueError(
+                    f"env_wrapper: {RESIDUAL_WRAPPER}: unknown argument(s) {unknown}; "
+                    "known: base, scale, projection"
+                )
             base = (kwargs or {}).get("base", "reference")
             scale = check_scale((kwargs or {}).get("scale", DEFAULT_SCALE))
+            projection = check_projection(
+                (kwargs or {}).get("projection", "none"),
+                f"env_wrapper: {RESIDUAL_WRAPPER}: projection",
+            )
         if residual is not None:
             base = residual
         if "policy_kwargs" in hp and isinstance(hp["policy_kwargs"], str):
@@ -348,6 +368,7 @@ class TrainSpec:
             imitation=imitation,
             action_map=action_map,
             critic_warmup=critic_warmup,
+            residual_projection=projection,
         )
 
     def algo_arguments(self, action_space: Any) -> dict[str, Any]:
@@ -365,7 +386,10 @@ def _wrap_env(env: Any, spec: TrainSpec) -> Any:
     """One env of a spec with its residual wrapper and, outside it, its action map (the
     ``wrapper_class`` of the subproc and dummy backends; picklable through ``partial``)."""
     if spec.residual is not None:
-        env = ResidualWrapper(env, base=spec.residual, scale=spec.residual_scale)
+        env = ResidualWrapper(
+            env, base=spec.residual, scale=spec.residual_scale,
+            projection=spec.residual_projection,
+        )  # fmt: skip
     if not spec.action_map.is_identity:
         env = ActionMapWrapper(env, spec.action_map.kind, spec.action_map.scale)
     return env
@@ -375,7 +399,9 @@ def _wrap_vec_env(venv: SB3VecEnv, spec: TrainSpec) -> VecEnv:
     """A native batched env with the spec's residual wrapper and action map (outside)."""
     out: VecEnv = venv
     if spec.residual is not None:
-        out = ResidualVecEnv(out, venv.config, spec.residual, spec.residual_scale)
+        out = ResidualVecEnv(
+            out, venv.config, spec.residual, spec.residual_scale, spec.residual_projection
+        )
     if not spec.action_map.is_identity:  # no wrapper at all for the identity: as before
         out = ActionMapVecEnv(out, spec.action_map)
     return out
@@ -954,9 +980,10 @@ def train(
         if spec.residual is not None and residual is None:
             residual = spec.residual
         if residual is not None:
-            hp["env_wrapper"] = [
-                {RESIDUAL_WRAPPER: {"base": residual, "scale": spec.residual_scale}}
-            ]
+            wrapper = {"base": residual, "scale": spec.residual_scale}
+            if spec.residual_projection != "none":
+                wrapper["projection"] = spec.residual_projection
+            hp["env_wrapper"] = [{RESIDUAL_WRAPPER: wrapper}]
             if not spec.action_map.is_identity and "action_map" not in hp:
                 # the map came as the Zoo's wrapper: keep it in the recorded config
                 hp["env_wrapper"].append({ZOO_WRAPPER: spec.action_map.to_json()})
@@ -980,6 +1007,7 @@ def train(
             "vec_env": vec_env,
             "residual": residual,
             "residual_scale": spec.residual_scale if residual else None,
+            "residual_projection": spec.residual_projection if residual else None,
             "action_map": action_map_json(spec.action_map),
             "env_kwargs": spec.env_kwargs,
             "eval_episodes": eval_episodes,
@@ -993,7 +1021,7 @@ def train(
     write_json(run_dir / "run.json", run)
     export = model_exporter(
         algo, spec.env_id, spec.env_kwargs, residual, spec.residual_scale if residual else None,
-        spec.memory, spec.action_map,
+        spec.memory, spec.action_map, spec.residual_projection if residual else None,
     )  # fmt: skip
 
     venv = make_env(spec, n_envs, seed, vec_env)
