@@ -54,6 +54,17 @@ def test_a_null_projected_correction_makes_no_torque():
     assert np.min(np.linalg.norm(p, axis=1)) > 1e-3  # it is not zero: the gimbals move
     np.testing.assert_allclose(project(p, obs, "null", cluster), p, atol=1e-12)  # a projection
     assert np.array_equal(project(a * 3, obs, "none", cluster), np.clip(a * 3, -1, 1))
+    # at the box's corners the null component can leave the box: it is shrunk as a whole,
+    # so it stays in the box and in the null space
+    corners = np.sign(a)
+    n = physics.null_vector(
+        physics.unit_jacobian(decode_observation(obs)["gimbal_angles"], cluster.pyramid_angle)
+    )
+    unshrunk = np.sum(n * corners, axis=1, keepdims=True) / np.sum(n * n, axis=1, keepdims=True) * n
+    assert np.max(np.abs(unshrunk)) > 1.0  # the case exists in these states
+    pc = project(corners, obs, "null", cluster)
+    assert np.max(np.abs(pc)) <= 1.0 + 1e-12
+    assert np.max(np.abs(np.einsum("nij,nj->ni", jac, pc))) < 1e-9 * np.max(np.abs(full))
 
 
 def test_a_null_correction_leaves_the_body_rate_where_a_free_one_moves_it():

@@ -58,8 +58,9 @@ def project(
     """``clip(a_rl, -1, 1)`` and, for ``"null"``, its component along the null vector of
     the nominal cluster's Jacobian at the observed gimbal angles, ``(n . a) n / |n|^2``
     with ``C(sigma) n = 0`` (:func:`cmg_gym.physics.null_vector`): a torque-free gimbal
-    motion to first order in the step. ``(..., 4)`` as float64; the identity's result is
-    ``a_rl`` clipped, as before projections existed."""
+    motion to first order in the step, shrunk as a whole into [-1, 1]^4 where a component
+    leaves it. ``(..., 4)`` as float64; the identity's result is ``a_rl`` clipped, as
+    before projections existed."""
     a = np.clip(np.asarray(a_rl, dtype=np.float64), -1.0, 1.0)
     if projection == "none":
         return a
@@ -71,7 +72,10 @@ def project(
     nn = np.sum(n * n, axis=-1, keepdims=True)
     ok = nn > NULL_FLOOR
     coeff = np.where(ok, np.sum(n * a, axis=-1, keepdims=True) / np.where(ok, nn, 1.0), 0.0)
-    return coeff * n
+    p = coeff * n
+    # |P a| <= |a| <= 2, so a component can leave the box; shrink the vector as a whole
+    # rather than let combine's elementwise clip turn it out of the null space
+    return p / np.maximum(1.0, np.max(np.abs(p), axis=-1, keepdims=True))
 
 
 def make_base_policy(name: str, config: SlewConfig) -> Policy:
