@@ -19,8 +19,8 @@ env. Kinds (:data:`ACTION_MAP_KINDS`), both with ``scale`` s in (0, 1]:
 Why a cubic and not an exponential or ``sinh`` map: a polynomial is three float32
 multiplies and one add, the same op sequence in numpy, in the compiled actor and in the
 ONNX graph, so the three agree to the bit; ``exp``/``sinh`` differ by ulps between libm,
-numba and ONNX Runtime. Its inverse has a closed form, should one be needed to express
-an expert's actions in the agent's units.
+numba and ONNX Runtime. Its inverse has a closed form (:meth:`ActionMap.inverse`): an
+expert's actions in the agent's units, the labels of a student that acts through a map.
 
 Recorded in ``agent.json`` as ``"action_map": {"kind": ..., "scale": ...}``; an agent
 without one has the identity map (``linear`` with scale 1, bit for bit: ``1.0 * a`` is
@@ -97,6 +97,27 @@ class ActionMap:
         else:
             y = x * (self.scale32 + self.cubic32 * (x * x))
         return np.clip(y, np.float32(-1.0), np.float32(1.0))
+
+    def inverse(self, y: np.ndarray) -> np.ndarray:
+        """The agent's output that :meth:`apply` maps to ``y`` (float64): an expert's
+        env action in the agent's units, for a student's labels. ``linear``:
+        ``clip(y / s, -1, 1)`` (an action beyond the map's range ``+-s`` becomes the edge);
+        ``cubic``: the one real root of ``(1 - s) x^3 + s x = y``, by the hyperbolic form
+        of Cardano's formula (no cancellation near 0, where the actions are), then one
+        Newton step; ``y`` clipped to [-1, 1] first."""
+        y = np.clip(np.asarray(y, dtype=np.float64), -1.0, 1.0)
+        s = self.scale
+        if self.is_identity:
+            return y
+        if self.kind == "linear":
+            return np.clip(y / s, -1.0, 1.0)
+        c = 1.0 - s
+        # x^3 + p x = q with p = s / c > 0: x = 2 sqrt(p/3) sinh(asinh(3 q / (2 p) sqrt(3/p)) / 3)
+        p, q = s / c, y / c
+        r = 2.0 * np.sqrt(p / 3.0)
+        x = r * np.sinh(np.arcsinh(1.5 * q / p * np.sqrt(3.0 / p)) / 3.0)
+        x = x - (c * x**3 + s * x - y) / (3.0 * c * x**2 + s)
+        return np.clip(x, -1.0, 1.0)
 
     def to_json(self) -> dict[str, Any]:
         """``{"kind": ..., "scale": ...}`` as ``agent.json`` and ``run.json`` hold it."""

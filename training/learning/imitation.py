@@ -12,7 +12,10 @@ SB3 policy:
 * :class:`Demonstrations` holds the labelled transitions as plain arrays and reads and
   writes them as ``.npz`` (:data:`DATASET_FORMAT`, documented in docs/agents.md);
 * :func:`behaviour_cloning` fits the deterministic action of an SB3 policy to the
-  labels (Huber loss, the observations normalized by :func:`normalization_of`);
+  labels (Huber loss, the observations normalized by :func:`normalization_of`); a student
+  that acts through an action map (:mod:`training.agents.action_map`) is fitted to the
+  labels in its own units (:meth:`~training.agents.action_map.ActionMap.inverse`), the
+  dataset staying in the env's;
 * :func:`dagger` alternates the two: behaviour cloning on expert rollouts, then rounds in
   which the learner acts, the expert labels the states the learner visits, and the
   dataset grows (Ross, Gordon & Bagnell 2011).
@@ -48,6 +51,7 @@ from tqdm.auto import tqdm
 
 from baselines.policy import Policy
 from cmg_gym.io import atomic_write
+from training.agents.action_map import IDENTITY, ActionMap
 from training.agents.format import ObsNormalization
 from training.agents.memory import Memory
 
@@ -458,20 +462,23 @@ def behaviour_cloning(
     huber_delta: float = 0.01,
     seed: int = 0,
     progress: bool = False,
+    action_map: ActionMap = IDENTITY,
 ) -> BCResult:
     """Fit ``policy``'s deterministic action to ``demos.actions`` on the (normalized)
     observations, in place: Adam on the actor's parameters, the learning rate decaying
     linearly to 0, on the Huber loss with threshold ``huber_delta`` (quadratic below it,
     linear above). Why Huber: the reference's typical actions are ~3e-3, and a few
     labels near singular states reach the rate limit (1); squared errors there would
-    take the fit away from everything else. Returns the final losses."""
+    take the fit away from everything else. With an ``action_map`` the labels are
+    ``action_map.inverse(actions)``, the policy's own units (``huber_delta`` in them too).
+    Returns the final losses (in the policy's units)."""
     if epochs < 1 or batch_size < 1:
         raise ValueError("behaviour cloning: epochs and batch_size must be >= 1")
     obs = demos.observations.astype(np.float64)
     if normalization is not None:
         obs = normalization.apply(obs)
     x_all = torch.as_tensor(obs, dtype=torch.float32)
-    y_all = torch.as_tensor(demos.actions, dtype=torch.float32)
+    y_all = torch.as_tensor(agent_labels(demos.actions, action_map), dtype=torch.float32)
     params = [p for name, p in policy.named_parameters() if _is_actor(name)]
     optimizer = torch.optim.Adam(params, lr=learning_rate)
     m = len(demos)
@@ -503,6 +510,14 @@ def behaviour_cloning(
     return BCResult(epochs, m, loss_sum / m, mse_sum / m, time.monotonic() - start)
 
 
+def agent_labels(actions: np.ndarray, action_map: ActionMap = IDENTITY) -> np.ndarray:
+    """An expert's env actions in the units of an agent that acts through ``action_map``
+    (float32; the actions themselves for the identity)."""
+    if action_map.is_identity:
+        return np.asarray(actions, dtype=np.float32)
+    return action_map.inverse(actions).astype(np.float32)
+
+
 def _is_actor(name: str) -> bool:
     """Parameters of the actor of an ``ActorCriticPolicy`` (shared feature extractor
     included), not the critic's and not ``log_std``."""
@@ -510,26 +525,38 @@ def _is_actor(name: str) -> bool:
 
 
 def action_error(
-    policy: BasePolicy, normalization: ObsNormalization | None, demos: Demonstrations
+    policy: BasePolicy,
+    normalization: ObsNormalization | None,
+    demos: Demonstrations,
+    action_map: ActionMap = IDENTITY,
 ) -> np.ndarray:
-    """Per-sample mean squared error between ``policy``'s clipped deterministic action
-    and the labels (e.g. on held-out expert states)."""
+    """Per-sample mean squared error between the env action of ``policy``'s clipped
+    deterministic action (through ``action_map``) and the labels (e.g. on held-out
+    expert states)."""
     obs = demos.observations.astype(np.float64)
     if normalization is not None:
         obs = normalization.apply(obs)
     with torch.no_grad():
         a = deterministic_action(policy, torch.as_tensor(obs, dtype=torch.float32)).numpy()
     low, high = policy.action_space.low, policy.action_space.high
-    return np.mean((np.clip(a, low, high) - demos.actions) ** 2, axis=1)
+    env_action = action_map.apply(np.clip(a, low, high))
+    return np.mean((env_action.astype(np.float64) - demos.actions) ** 2, axis=1)
 
 
 class LearnerPolicy:
     """An SB3 policy with observation statistics as a ``Policy`` on raw observations
-    (what the learner is while it is being trained: no file, no metadata)."""
+    (what the learner is while it is being trained: no file, no metadata), acting in the
+    env's units through its ``action_map``."""
 
-    def __init__(self, policy: BasePolicy, normalization: ObsNormalization | None) -> None:
+    def __init__(
+        self,
+        policy: BasePolicy,
+        normalization: ObsNormalization | None,
+        action_map: ActionMap = IDENTITY,
+    ) -> None:
         self.policy = policy
         self.normalization = normalization
+        self.action_map = action_map
 
     def predict(
         self,
@@ -543,7 +570,7 @@ class LearnerPolicy:
             obs = self.normalization.apply(obs).astype(np.float32)
         action, state = self.policy.predict(obs, state, episode_start, deterministic)
         low, high = self.policy.action_space.low, self.policy.action_space.high
-        return np.clip(action, low, high).astype(np.float32), state
+        return self.action_map.apply(np.clip(action, low, high)), state
 
 
 # -- DAgger ------------------------------------------------------------------------------
@@ -668,12 +695,14 @@ def dagger(
     dataset: Demonstrations | None = None,
     log: Callable[[dict[str, Any]], None] | None = None,
     progress: bool = False,
+    action_map: ActionMap = IDENTITY,
 ) -> tuple[Demonstrations, list[dict[str, Any]]]:
     """Behaviour cloning on the expert's rollouts over ``tasks`` (round 0, unless
     ``dataset`` is given), then ``config.rounds`` DAgger rounds; trains ``policy`` in place and returns the
     grown dataset and one record per round (rollout stats and BC losses). With
     ``config.fit`` false the policy is not fitted: the rounds only label the states it
-    visits (for a behaviour-cloning term during RL on an agent that already acts)."""
+    visits (for a behaviour-cloning term during RL on an agent that already acts).
+    ``action_map``: the student's (:func:`behaviour_cloning`; it acts through it)."""
     history: list[dict[str, Any]] = []
 
     def fit(data: Demonstrations, seed: int) -> dict[str, Any] | None:
@@ -682,7 +711,7 @@ def dagger(
         return behaviour_cloning(
             policy, normalization, data, epochs=config.epochs, batch_size=config.batch_size,
             learning_rate=config.learning_rate, huber_delta=config.huber_delta, seed=seed,
-            progress=progress,
+            progress=progress, action_map=action_map,
         ).__dict__  # fmt: skip
 
     rng = np.random.default_rng(config.seed)
@@ -701,7 +730,7 @@ def dagger(
     history.append(first)
     if log is not None:
         log(first)
-    learner = LearnerPolicy(policy, normalization)
+    learner = LearnerPolicy(policy, normalization, action_map)
     for k in range(1, config.rounds + 1):
         beta = float(config.beta) ** k
         new, stats = rollout_tasks(

@@ -88,6 +88,7 @@ from training.agents.memory import check_memory
 from training.learning.imitation import (
     Demonstrations,
     ImitationConfig,
+    agent_labels,
     clean_expert_rollouts,
     dagger,
     deterministic_action,
@@ -102,7 +103,13 @@ from training.learning.residual import (
     check_projection,
     check_scale,
 )
-from training.learning.vec_env import ENV_ID, ActionMapVecEnv, MemoryVecEnv, SB3VecEnv
+from training.learning.vec_env import (
+    ENV_ID,
+    ActionMapVecEnv,
+    MemoryVecEnv,
+    MixtureVecEnv,
+    SB3VecEnv,
+)
 
 CONFIG_DIR = Path(__file__).parent.parent / "configs"
 RESIDUAL_WRAPPER = "training.residual.ResidualWrapper"
@@ -244,6 +251,11 @@ class TrainSpec:
     """What the residual correction may do (:data:`training.agents.residual.PROJECTIONS`):
     ``"null"`` keeps it to torque-free gimbal motion; the ``projection`` kwarg of the
     config's residual ``env_wrapper``."""
+    tasks: list[dict[str, Any]] = field(default_factory=list)
+    """RL over a mixture: env kwargs laid over ``env_kwargs`` for each task, the training
+    env's ``n_envs`` split evenly among them (:class:`training.learning.vec_env.MixtureVecEnv`;
+    the native vec env only). Empty: the env of ``env_kwargs`` alone. The evaluation env
+    stays that one."""
 
     @classmethod
     def from_hyperparams(
@@ -314,6 +326,13 @@ class TrainSpec:
         if "train_freq" in hp and isinstance(hp["train_freq"], list):
             hp["train_freq"] = tuple(hp["train_freq"])
         memory = check_memory(hp.pop("memory", None))
+        tasks = hp.pop("tasks", None) or []
+        if not isinstance(tasks, list) or not all(isinstance(t, dict) for t in tasks):
+            raise ValueError(f"tasks: expected a list of env-kwarg mappings, got {tasks!r}")
+        if tasks and base is not None:
+            raise ValueError("tasks: not with a residual agent (its base is built for one env)")
+        if len(tasks) > n_envs:
+            raise ValueError(f"tasks: n_envs {n_envs} cannot cover {len(tasks)} tasks")
         action_map = hp.pop("action_map", None)
         if isinstance(action_map, str):
             action_map = _eval_kwargs(action_map, "action_map")
@@ -330,9 +349,6 @@ class TrainSpec:
                 raise ValueError("imitation: not with a residual agent")
             if algo != "ppo":
                 raise ValueError(f"imitation: implemented for ppo, not {algo}")
-            if not action_map.is_identity:
-                # the expert's actions are in the env's units, not the agent's
-                raise ValueError("imitation: not with an action_map (the expert acts in env units)")
         critic_warmup = hp.pop("critic_warmup", 0)
         if (
             isinstance(critic_warmup, bool)
@@ -369,6 +385,7 @@ class TrainSpec:
             action_map=action_map,
             critic_warmup=critic_warmup,
             residual_projection=projection,
+            tasks=tasks,
         )
 
     def algo_arguments(self, action_space: Any) -> dict[str, Any]:
@@ -411,8 +428,15 @@ def make_env(spec: TrainSpec, n_envs: int, seed: int | None, backend: str = "nat
     """The monitored (not yet normalized) SB3 env of a spec, on the chosen backend."""
     if backend not in VEC_BACKENDS:
         raise ValueError(f"vec env: expected one of {VEC_BACKENDS}, got {backend!r}")
+    if spec.tasks and backend != "native":
+        raise ValueError(f"tasks: only with the native vec env, not {backend!r}")
     if backend == "native":
-        venv: VecEnv = _wrap_vec_env(SB3VecEnv(n_envs, env_id=spec.env_id, **spec.env_kwargs), spec)
+        base: SB3VecEnv | MixtureVecEnv = (
+            MixtureVecEnv.of_tasks(n_envs, spec.env_id, spec.env_kwargs, spec.tasks)
+            if spec.tasks
+            else SB3VecEnv(n_envs, env_id=spec.env_id, **spec.env_kwargs)
+        )
+        venv: VecEnv = _wrap_vec_env(base, spec)
         venv = VecMonitor(venv)
         if spec.memory is not None:
             venv = MemoryVecEnv(venv, spec.memory)
@@ -580,14 +604,16 @@ class BCRegularizer(BaseCallback):
     minibatch Adam steps on ``|a(obs) - a_expert|^2`` over the expert dataset at learning
     rate ``learning_rate * decay^k`` (``k``: rollouts so far), the observations normalized
     with the run's current statistics. Alternating with PPO's own update (DAPG's
-    augmented loss, taken as a separate step) keeps SB3's PPO unchanged."""
+    augmented loss, taken as a separate step) keeps SB3's PPO unchanged. The expert's
+    actions are taken in the agent's units of ``action_map``."""
 
     def __init__(
         self, demos: Demonstrations, learning_rate: float, decay: float, steps: int,
-        batch_size: int, rollout_steps: int, seed: int,
+        batch_size: int, rollout_steps: int, seed: int, action_map: ActionMap = IDENTITY,
     ) -> None:  # fmt: skip
         super().__init__()
         self.demos, self.decay, self.steps = demos, decay, steps
+        self.labels = agent_labels(demos.actions, action_map)
         self.batch_size, self.learning_rate = batch_size, learning_rate
         self.rollout_steps = rollout_steps
         self.rng = np.random.default_rng(seed)
@@ -616,7 +642,7 @@ class BCRegularizer(BaseCallback):
             if vn is not None:
                 obs = vn.normalize_obs(obs)
             x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
-            y = torch.as_tensor(self.demos.actions[idx])
+            y = torch.as_tensor(self.labels[idx])
             loss = ((deterministic_action(policy, x) - y) ** 2).mean()
             self.optimizer.zero_grad()
             loss.backward()
@@ -683,8 +709,9 @@ def _imitate(
         )
 
     demos, _ = dagger(
-        model.policy, norm, spec.env_id, tasks, cfg, dataset=demos, log=log, progress=progress
-    )
+        model.policy, norm, spec.env_id, tasks, cfg, dataset=demos, log=log, progress=progress,
+        action_map=spec.action_map,
+    )  # fmt: skip
     demos.save(run_dir / DEMOS_FILE)
     export(model, run_dir / "imitation")
     run["imitation"] = {
@@ -716,6 +743,7 @@ def _fine_tune_callbacks(spec: TrainSpec, demos: Demonstrations, seed: int) -> l
                 cfg.batch_size,
                 rollout_steps,
                 seed,
+                spec.action_map,
             )  # fmt: skip
         )
     return out

@@ -8,6 +8,7 @@ This adapter runs the batched env in ``SAME_STEP`` autoreset mode, which has exa
 those semantics, so all sub-envs still advance in one compiled kernel call.
 :class:`MemoryVecEnv` and :class:`ActionMapVecEnv` are the training wrappers of agents
 with a memory and with an action map.
+:class:`MixtureVecEnv` puts several of them side by side: RL over a mixture of tasks.
 """
 
 from __future__ import annotations
@@ -187,3 +188,115 @@ class ActionMapVecEnv(VecEnvWrapper):
 
     def step_wait(self) -> VecEnvStepReturn:
         return self.venv.step_wait()
+
+
+class MixtureVecEnv(VecEnv):
+    """Several :class:`SB3VecEnv` of one env id side by side as one SB3 ``VecEnv``: RL
+    over a mixture of tasks (each part its own env kwargs, e.g. a task family's levels),
+    every step one kernel call per part. Sub-env ``i`` is part ``j``'s sub-env ``i -
+    offset_j``; ``seed(s)`` seeds sub-env ``i`` with ``s + i`` across the parts, as one
+    ``SB3VecEnv`` does, so the mixture's episodes are those of single envs with their
+    part's kwargs. The parts must share the observation's shape and dtype (not its
+    bounds: a horizon moves those of the time features) and the action space; the
+    mixture's observation space is the first part's."""
+
+    def __init__(self, parts: Sequence[SB3VecEnv]) -> None:
+        if not parts:
+            raise ValueError("tasks: a mixture needs at least one part")
+        first = parts[0]
+        for p in parts[1:]:
+            a, b = p.observation_space, first.observation_space
+            # the bounds may differ (a horizon's time features), the network's input may not
+            if a.shape != b.shape or a.dtype != b.dtype or p.action_space != first.action_space:
+                raise ValueError(
+                    f"tasks: every task needs the same spaces; {p.env_kwargs} has "
+                    f"{a.shape} {a.dtype} -> {p.action_space}, {first.env_kwargs} "
+                    f"{b.shape} {b.dtype} -> {first.action_space}"
+                )
+        self.parts = list(parts)
+        self.slices = []
+        lo = 0
+        for p in self.parts:
+            self.slices.append(slice(lo, lo + p.num_envs))
+            lo += p.num_envs
+        super().__init__(lo, first.observation_space, first.action_space)
+        self.metadata = {"render_modes": []}
+        self.render_mode = None
+
+    @classmethod
+    def of_tasks(
+        cls, n_envs: int, env_id: str, env_kwargs: dict[str, Any], tasks: Sequence[dict[str, Any]]
+    ) -> MixtureVecEnv:
+        """``n_envs`` sub-envs split as evenly as possible over ``tasks`` (env kwargs laid
+        over ``env_kwargs``; the first tasks take the remainder)."""
+        if n_envs < len(tasks):
+            raise ValueError(f"tasks: n_envs {n_envs} cannot cover {len(tasks)} tasks")
+        sizes = [n_envs // len(tasks) + (j < n_envs % len(tasks)) for j in range(len(tasks))]
+        return cls([SB3VecEnv(n, env_id=env_id, **{**env_kwargs, **t})
+                    for n, t in zip(sizes, tasks, strict=True)])  # fmt: skip
+
+    @property
+    def config(self) -> Any:
+        """The first part's :class:`cmg_gym.config.SlewConfig` (the nominal task's, when
+        it comes first)."""
+        return self.parts[0].config
+
+    def reset(self) -> np.ndarray:
+        for p, sl in zip(self.parts, self.slices, strict=True):
+            p._seeds, p._options = list(self._seeds[sl]), list(self._options[sl])
+        obs = np.concatenate([p.reset() for p in self.parts])
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        self._reset_seeds()
+        self._reset_options()
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        actions = np.asarray(actions).reshape((self.num_envs, *self.action_space.shape))
+        for p, sl in zip(self.parts, self.slices, strict=True):
+            p.step_async(actions[sl])
+
+    def step_wait(self) -> VecEnvStepReturn:
+        out = [p.step_wait() for p in self.parts]
+        infos = [info for o in out for info in o[3]]
+        return (
+            np.concatenate([o[0] for o in out]),
+            np.concatenate([o[1] for o in out]),
+            np.concatenate([o[2] for o in out]),
+            infos,
+        )
+
+    def close(self) -> None:
+        for p in self.parts:
+            p.close()
+
+    def _part_of(self, i: int) -> SB3VecEnv:
+        for p, sl in zip(self.parts, self.slices, strict=True):
+            if sl.start <= i < sl.stop:
+                return p
+        raise IndexError(i)
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """Each requested sub-env's part's attribute."""
+        return [getattr(self._part_of(i).venv, attr_name) for i in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        raise AttributeError(
+            f"set_attr({attr_name!r}): the sub-envs of a mixture share their parts' batched "
+            "envs; build a new mixture with other keyword arguments instead"
+        )
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs
+    ) -> list[Any]:
+        """Call a method of each part's batched env once; its result per requested sub-env."""
+        results = {id(p): getattr(p.venv, method_name)(*method_args, **method_kwargs)
+                   for p in self.parts}  # fmt: skip
+        return [results[id(self._part_of(i))] for i in self._get_indices(indices)]
+
+    def env_is_wrapped(
+        self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
+    ) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [None for _ in range(self.num_envs)]
