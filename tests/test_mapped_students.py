@@ -133,3 +133,20 @@ def test_a_mixture_of_unequal_spaces_and_bad_tasks_are_refused():
     venv = make_env(spec, 2, 0)
     assert venv.reset().shape == (2, 32)
     venv.close()
+
+
+def test_init_from_checks_an_agent_against_a_mixture_run():
+    """The probe env of ``--init-from`` is the run's mixture (one sub-env per task)."""
+    from pathlib import Path
+
+    import yaml
+
+    from training.learning.train import _initial_agent
+
+    root = Path(__file__).parent.parent
+    config = yaml.safe_load((root / "training/configs/ppo_v1.yml").read_text())["CMGSlew-v1"]
+    spec = TrainSpec.from_hyperparams(
+        "ppo", {**config, "tasks": [{}, {"horizon": 150.0}]}, env_id=ENV_ID
+    )
+    agent = root / "training/pretrained/ppo_v1_s0"
+    assert _initial_agent(agent, "ppo", spec, 0).record["path"] == str(agent)

@@ -895,7 +895,7 @@ def _initial_agent(path: Any, algo: str, spec: TrainSpec, seed: int) -> InitialA
             f"--init-from: {agent_dir} has the action map {action_map_json(meta.action_map)}, "
             f"the config's is {action_map_json(spec.action_map)} (None: the identity)"
         )
-    probe_env = make_env(spec, 1, seed)
+    probe_env = make_env(spec, max(1, len(spec.tasks)), seed)  # a mixture: one env per task
     try:
         for name, ours, theirs in (
             ("observation", probe_env.observation_space, meta.observation_space),
