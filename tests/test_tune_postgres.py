@@ -85,6 +85,26 @@ def _worker(files: dict[str, Path], url: str, out: Path) -> subprocess.Popen:
     return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, text=True)
 
 
+def _wait_for_heartbeat(url: str, number: int, deadline: float) -> None:
+    """Until trial ``number`` of the database's one study has a heartbeat row."""
+    import sqlalchemy
+
+    engine = sqlalchemy.create_engine(url)
+    query = sqlalchemy.text(
+        "SELECT count(*) FROM trial_heartbeats h JOIN trials t ON t.trial_id = h.trial_id "
+        "WHERE t.number = :n"
+    )
+    try:
+        while True:
+            with engine.connect() as conn:
+                if conn.execute(query, {"n": number}).scalar():
+                    return
+            assert time.monotonic() < deadline, f"trial {number}: no heartbeat recorded"
+            time.sleep(0.2)
+    finally:
+        engine.dispose()
+
+
 def test_two_workers_share_a_study_and_a_killed_trial_runs_again(postgres, tmp_path):
     files = {"config": tmp_path / "tiny.yml", "space": tmp_path / "space.yml"}
     files["config"].write_text(yaml.safe_dump({"CMGSlew-v0": TINY}))
@@ -98,6 +118,10 @@ def test_two_workers_share_a_study_and_a_killed_trial_runs_again(postgres, tmp_p
         time.sleep(0.2)
     b = _worker(files, postgres, b_out)
     killed = int(next(a_out.glob("trial_*")).name.split("_")[1])
+    # Kill it once its heartbeat is in the database: a trial without one is never stale
+    # (Optuna fails only trials whose heartbeat stopped), and on a loaded machine the
+    # heartbeat thread can lag the trial's first files by more than a second.
+    _wait_for_heartbeat(postgres, killed, deadline)
     time.sleep(1.0)
     a.send_signal(signal.SIGKILL)
     a.wait()
