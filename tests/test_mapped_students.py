@@ -150,3 +150,35 @@ def test_init_from_checks_an_agent_against_a_mixture_run():
     )
     agent = root / "training/pretrained/ppo_v1_s0"
     assert _initial_agent(agent, "ppo", spec, 0).record["path"] == str(agent)
+
+
+def test_frozen_observation_statistics_stay_those_the_run_started_from(tmp_path):
+    """``freeze_obs_normalization``: a mixture run from ``--init-from`` ends with the
+    initial agent's observation statistics; without it they move."""
+    import json
+
+    import yaml
+
+    from training.learning.train import train
+
+    start = tmp_path / "start"
+    hp = {"n_timesteps": 512, "n_envs": 2, "policy": "MlpPolicy", "n_steps": 128,
+          "batch_size": 128, "n_epochs": 1, "normalize": "dict(norm_obs=True, norm_reward=True)",
+          "policy_kwargs": "dict(net_arch=dict(pi=[16], vf=[16]))", "env_kwargs": SHORT}  # fmt: skip
+    (tmp_path / "a.yml").write_text(yaml.safe_dump({ENV_ID: hp}))
+    train("ppo", config=tmp_path / "a.yml", out=start, eval_episodes=1, progress=False)
+    before = json.loads((start / "normalization.json").read_text())
+    ends = {}
+    for freeze in (True, False):
+        cfg = {**hp, "freeze_obs_normalization": freeze, "tasks": [{}, {"horizon": 30.0}]}
+        (tmp_path / "b.yml").write_text(yaml.safe_dump({ENV_ID: cfg}))
+        out = tmp_path / f"run_{freeze}"
+        train("ppo", config=tmp_path / "b.yml", out=out, init_from=start, eval_episodes=1,
+              progress=False)  # fmt: skip
+        ends[freeze] = json.loads((out / "normalization.json").read_text())
+    assert ends[True]["mean"] == before["mean"] and ends[True]["var"] == before["var"]
+    assert ends[False]["mean"] != before["mean"]
+    with pytest.raises(ValueError, match="freeze_obs_normalization: needs normalize"):
+        TrainSpec.from_hyperparams(
+            "ppo", {**hp, "normalize": False, "freeze_obs_normalization": True}, env_id=ENV_ID
+        )

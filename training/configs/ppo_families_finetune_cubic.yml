@@ -4,10 +4,13 @@
 # gimbal-return and effort terms, which the student's teacher does not optimise, act on
 # every condition it was taught. The critic learns the student's values for 10 rollouts
 # before the actor moves (critic_warmup); a small learning rate and clip range keep PPO's
-# updates near the student. Evaluated on the nominal task (env_kwargs).
+# updates near the student; its observation statistics stay the student's
+# (freeze_obs_normalization: running statistics over the mixture shrank the spread of some
+# inputs to 0.3x within 1 M steps, and the student failed every evaluation episode).
+# Evaluated on the nominal task (env_kwargs).
 #   cmg-gym train --algo ppo --config training/configs/ppo_families_finetune_cubic.yml \
 #     --init-from runs/<student run> --seed <S> --max-minutes 25
-# The tasks, memory and action_map keys are cmg-gym's: RL Zoo does not run this file.
+# The tasks, memory, action_map and freeze_obs_normalization keys are cmg-gym's: RL Zoo does not run this file.
 CMGSlew-v1:
   n_timesteps: !!float 1e7
   policy: MlpPolicy
@@ -26,6 +29,7 @@ CMGSlew-v1:
   critic_warmup: 10
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], vf=[64, 64]), log_std_init=-3.5)"
   memory: history
+  freeze_obs_normalization: true
   action_map: "dict(kind='cubic', scale=0.02)"
   tasks:
     - {}

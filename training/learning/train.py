@@ -106,6 +106,7 @@ from training.learning.residual import (
 from training.learning.vec_env import (
     ENV_ID,
     ActionMapVecEnv,
+    FrozenRunningMeanStd,
     MemoryVecEnv,
     MixtureVecEnv,
     SB3VecEnv,
@@ -256,6 +257,10 @@ class TrainSpec:
     env's ``n_envs`` split evenly among them (:class:`training.learning.vec_env.MixtureVecEnv`;
     the native vec env only). Empty: the env of ``env_kwargs`` alone. The evaluation env
     stays that one."""
+    freeze_obs_normalization: bool = False
+    """Hold the observation statistics fixed during RL
+    (:class:`training.learning.vec_env.FrozenRunningMeanStd`): those an ``--init-from``
+    agent or the imitation phase set. Rewards are still normalized as configured."""
 
     @classmethod
     def from_hyperparams(
@@ -326,6 +331,11 @@ class TrainSpec:
         if "train_freq" in hp and isinstance(hp["train_freq"], list):
             hp["train_freq"] = tuple(hp["train_freq"])
         memory = check_memory(hp.pop("memory", None))
+        freeze = hp.pop("freeze_obs_normalization", False)
+        if not isinstance(freeze, bool):
+            raise ValueError(f"freeze_obs_normalization: expected true or false, got {freeze!r}")
+        if freeze and not (normalize is not None and normalize.get("norm_obs", True)):
+            raise ValueError("freeze_obs_normalization: needs normalize with norm_obs")
         tasks = hp.pop("tasks", None) or []
         if not isinstance(tasks, list) or not all(isinstance(t, dict) for t in tasks):
             raise ValueError(f"tasks: expected a list of env-kwarg mappings, got {tasks!r}")
@@ -386,6 +396,7 @@ class TrainSpec:
             critic_warmup=critic_warmup,
             residual_projection=projection,
             tasks=tasks,
+            freeze_obs_normalization=freeze,
         )
 
     def algo_arguments(self, action_space: Any) -> dict[str, Any]:
@@ -1087,6 +1098,9 @@ def train(
             )
         else:
             demos = Demonstrations.load(run_dir / DEMOS_FILE)
+    vn = model.get_vec_normalize_env()
+    if spec.freeze_obs_normalization and vn is not None:  # after imitation set them
+        vn.obs_rms = FrozenRunningMeanStd.of(vn.obs_rms)
     checkpoints = RunCheckpointCallback(
         save_freq=max(checkpoint_every // n_envs, 1),
         save_path=str(run_dir / "checkpoints"),

@@ -19,6 +19,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode
+from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnv,
     VecEnvIndices,
@@ -300,3 +301,21 @@ class MixtureVecEnv(VecEnv):
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [None for _ in range(self.num_envs)]
+
+
+class FrozenRunningMeanStd(RunningMeanStd):
+    """``VecNormalize``'s observation statistics, held where they are: ``update`` does
+    nothing (``freeze_obs_normalization``). A student's statistics come from its
+    expert's states with a floor on each feature's spread
+    (:func:`training.learning.imitation.normalization_of`); running statistics would
+    shrink the spread of the features the expert hardly varies and amplify them in the
+    student's input."""
+
+    @classmethod
+    def of(cls, rms: RunningMeanStd) -> FrozenRunningMeanStd:
+        out = cls(shape=rms.mean.shape)
+        out.mean, out.var, out.count = rms.mean.copy(), rms.var.copy(), rms.count
+        return out
+
+    def update(self, arr: np.ndarray) -> None:
+        return None
