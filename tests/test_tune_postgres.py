@@ -116,15 +116,18 @@ def test_two_workers_share_a_study_and_a_killed_trial_runs_again(postgres, tmp_p
     while not list(a_out.glob("trial_*/config.yml")):
         assert a.poll() is None and time.monotonic() < deadline, (tmp_path / "a.log").read_text()
         time.sleep(0.2)
-    b = _worker(files, postgres, b_out)
     killed = int(next(a_out.glob("trial_*")).name.split("_")[1])
     # Kill it once its heartbeat is in the database: a trial without one is never stale
     # (Optuna fails only trials whose heartbeat stopped), and on a loaded machine the
     # heartbeat thread can lag the trial's first files by more than a second.
     _wait_for_heartbeat(postgres, killed, deadline)
-    time.sleep(1.0)
     a.send_signal(signal.SIGKILL)
     a.wait()
+    # Worker b joins once the killed trial's grace period (4 s) is over: Optuna fails a
+    # stale trial when a worker starts a trial, and a worker started beside a would, on
+    # an idle machine, finish the study's trials before the grace period ends.
+    time.sleep(5.0)
+    b = _worker(files, postgres, b_out)
     assert b.wait(timeout=600) == 0, (tmp_path / "b.log").read_text()
 
     study = optuna.load_study(study_name="pg", storage=postgres)
