@@ -17,11 +17,14 @@ user's own run's files, and says so. ``--init-from AGENT_DIR`` starts a new run 
 trained agent's weights and observation statistics, read from its safe format (nothing
 unpickled): fine-tuning, e.g. a nominal agent under domain randomization.
 
-Two config keys beyond the Zoo's: ``action_map`` (``dict(kind='cubic', scale=0.02)`` or a
+Config keys beyond the Zoo's: ``action_map`` (``dict(kind='cubic', scale=0.02)`` or a
 mapping; :mod:`training.agents.action_map`), the map from the agent's output to the env's
 action, applied in the training env (:class:`~training.learning.vec_env.ActionMapVecEnv`)
 so that SB3 learns in the agent's units, and recorded in ``run.json`` and ``agent.json``;
-and ``memory``. ``env_kwargs`` may set the cluster and the spacecraft as mappings of their
+``memory``; ``imitation`` (:class:`~training.learning.imitation.ImitationConfig`);
+``critic_warmup``; ``tasks`` (RL over a mixture of env kwargs,
+:class:`~training.learning.vec_env.MixtureVecEnv`) and ``freeze_obs_normalization``
+(:attr:`TrainSpec.tasks`, :attr:`TrainSpec.freeze_obs_normalization`). ``env_kwargs`` may set the cluster and the spacecraft as mappings of their
 fields (``cluster: {max_gimbal_rate: 0.05}``, :func:`cmg_gym.config.make_config`), which
 the run records as given (JSON) and every env of the run builds into the dataclass.
 """
