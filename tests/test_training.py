@@ -7,6 +7,7 @@ import functools
 import json
 import os
 import pickle
+import re
 import signal
 import subprocess
 import sys
@@ -392,9 +393,15 @@ def test_resume_after_sigkill_restores_the_checkpoint(tmp_path, monkeypatch, cap
     summary = json.loads((out / "summary.json").read_text())
     assert summary["timesteps"] == target
     assert len(summary["commands"]) == 2 and "--resume" in summary["commands"][1]
-    for name, content in before.items():  # nothing saved before the kill is lost or changed
-        if not name.startswith((".", "model_replay_buffer_")):
-            assert (out / "checkpoints" / name).read_bytes() == content
+    # Nothing saved before the kill is lost or changed. A checkpoint is complete when its
+    # zip is written (last, after its statistics): the files of one the kill cut short
+    # (newer than the one resumed from) are the resumed run's to write again.
+    for name, content in before.items():
+        if name.startswith((".", "model_replay_buffer_")):
+            continue
+        saved_at = int(re.search(r"_(\d+)_steps\.", name).group(1))
+        if saved_at <= steps:
+            assert (out / "checkpoints" / name).read_bytes() == content, name
     assert ALGOS[algo].load(out / "model.zip", device="cpu").num_timesteps == target
     assert len(list(out.glob("checkpoints/model_replay_buffer_*"))) == (algo == "sac")
 
