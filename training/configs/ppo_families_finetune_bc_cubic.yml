@@ -14,7 +14,7 @@
 # (freeze_obs_normalization: running statistics over the mixture shrank the spread of some
 # inputs to 0.3x within 1 M steps, and the student failed every evaluation episode).
 # Evaluated on the nominal task (env_kwargs).
-#   cmg-gym train --algo ppo --config training/configs/ppo_families_finetune_cubic.yml \
+#   cmg-gym train --algo ppo --config training/configs/ppo_families_finetune_bc_cubic.yml \
 #     --init-from runs/<student run> --seed <S> --max-minutes 25
 # The tasks, memory, action_map, imitation and freeze_obs_normalization keys are cmg-gym's: RL Zoo does not run this file.
 CMGSlew-v1:

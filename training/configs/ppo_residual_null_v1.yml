@@ -5,9 +5,8 @@
 # torque (to first order), so the reference's pointing is kept by construction and what
 # is learned is where the gimbals go: the role of the paper's Eq. (19) null motion,
 # paid for by v1's singularity, gimbal-return and effort terms. scale 0.005: at most
-# 0.01 rad/s of null motion per gimbal (the projected correction is clipped to the box
-# again before scaling; the reference's largest rate in a random slew is 0.005-0.031
-# rad/s). Otherwise ppo_residual_scaled_v1.yml's settings: gamma 0.999, a
+# 0.01 rad/s of null motion per gimbal (the projected correction is shrunk into the box
+# before scaling; the reference's largest rate in a random slew is 0.005-0.031 rad/s). Otherwise ppo_residual_scaled_v1.yml's settings: gamma 0.999, a
 # critic warm-up of 10 rollouts on the reference's own episodes, log_std_init -1.
 #   cmg-gym train --algo ppo --config training/configs/ppo_residual_null_v1.yml --seed <S>
 CMGSlew-v1:

@@ -69,6 +69,7 @@ class ResidualWrapper(gym.Wrapper):
         super().__init__(env)
         self.scale = check_scale(scale)
         self.projection = check_projection(projection)
+        self.cluster = env.unwrapped.config.cluster
         self.base_name = base if isinstance(base, str) else type(base).__name__
         self.base = make_base_policy(base, env.unwrapped.config) if isinstance(base, str) else base
         self._obs: np.ndarray | None = None
@@ -88,8 +89,7 @@ class ResidualWrapper(gym.Wrapper):
         shape = self.env.action_space.shape
         a_rl = np.asarray(action, dtype=np.float64).reshape(shape)
         if self.projection != "none":
-            cluster = self.env.unwrapped.config.cluster
-            a_rl = project(a_rl, self._obs, self.projection, cluster)
+            a_rl = project(a_rl, self._obs, self.projection, self.cluster)
         a = combine(a_base[0], a_rl, self.scale)
         obs, reward, terminated, truncated, info = self.env.step(a)
         self._obs, self._start = obs, False

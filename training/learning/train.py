@@ -24,9 +24,10 @@ so that SB3 learns in the agent's units, and recorded in ``run.json`` and ``agen
 ``memory``; ``imitation`` (:class:`~training.learning.imitation.ImitationConfig`);
 ``critic_warmup``; ``tasks`` (RL over a mixture of env kwargs,
 :class:`~training.learning.vec_env.MixtureVecEnv`) and ``freeze_obs_normalization``
-(:attr:`TrainSpec.tasks`, :attr:`TrainSpec.freeze_obs_normalization`). ``env_kwargs`` may set the cluster and the spacecraft as mappings of their
-fields (``cluster: {max_gimbal_rate: 0.05}``, :func:`cmg_gym.config.make_config`), which
-the run records as given (JSON) and every env of the run builds into the dataclass.
+(:attr:`TrainSpec.tasks`, :attr:`TrainSpec.freeze_obs_normalization`). ``env_kwargs`` may
+set the cluster and the spacecraft as mappings of their fields (``cluster:
+{max_gimbal_rate: 0.05}``, :func:`cmg_gym.config.make_config`), which the run records as
+given (JSON) and every env of the run builds into the dataclass.
 """
 
 from __future__ import annotations

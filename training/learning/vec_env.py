@@ -35,7 +35,25 @@ ENV_ID = "CMGSlew-v0"
 """The default env id (every cmg-gym env id with a native batched twin works)."""
 
 
-class SB3VecEnv(VecEnv):
+class _KernelVecEnv(VecEnv):
+    """What :class:`SB3VecEnv` and :class:`MixtureVecEnv` share: sub-envs that are rows of
+    batched kernels, not wrapped Gymnasium envs, and render nothing."""
+
+    def __init__(self, num_envs: int, observation_space: Any, action_space: Any) -> None:
+        super().__init__(num_envs, observation_space, action_space)
+        self.metadata = {"render_modes": []}
+        self.render_mode = None
+
+    def env_is_wrapped(
+        self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
+    ) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [None for _ in range(self.num_envs)]
+
+
+class SB3VecEnv(_KernelVecEnv):
     """``num_envs`` envs of ``env_id`` (default CMGSlew-v0) in one batched kernel, with
     SB3's ``VecEnv`` API (through the env id's native batched twin).
 
@@ -59,9 +77,7 @@ class SB3VecEnv(VecEnv):
         super().__init__(
             num_envs, self.venv.single_observation_space, self.venv.single_action_space
         )
-        self.metadata = {"render_modes": []}
         self._actions: np.ndarray | None = None
-        self.render_mode = None
 
     @property
     def config(self) -> Any:
@@ -129,14 +145,6 @@ class SB3VecEnv(VecEnv):
         result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
         return [result for _ in self._get_indices(indices)]
 
-    def env_is_wrapped(
-        self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
-    ) -> list[bool]:
-        return [False for _ in self._get_indices(indices)]
-
-    def get_images(self) -> Sequence[np.ndarray | None]:
-        return [None for _ in range(self.num_envs)]
-
 
 class MemoryVecEnv(VecEnvWrapper):
     """Observations as a :class:`training.agents.memory.Memory` of ``kind`` gives them to the
@@ -191,7 +199,7 @@ class ActionMapVecEnv(VecEnvWrapper):
         return self.venv.step_wait()
 
 
-class MixtureVecEnv(VecEnv):
+class MixtureVecEnv(_KernelVecEnv):
     """Several :class:`SB3VecEnv` of one env id side by side as one SB3 ``VecEnv``: RL
     over a mixture of tasks (each part its own env kwargs, e.g. a task family's levels),
     every step one kernel call per part. Sub-env ``i`` is part ``j``'s sub-env ``i -
@@ -221,8 +229,6 @@ class MixtureVecEnv(VecEnv):
             self.slices.append(slice(lo, lo + p.num_envs))
             lo += p.num_envs
         super().__init__(lo, first.observation_space, first.action_space)
-        self.metadata = {"render_modes": []}
-        self.render_mode = None
 
     @classmethod
     def of_tasks(
@@ -293,14 +299,6 @@ class MixtureVecEnv(VecEnv):
         results = {id(p): getattr(p.venv, method_name)(*method_args, **method_kwargs)
                    for p in self.parts}  # fmt: skip
         return [results[id(self._part_of(i))] for i in self._get_indices(indices)]
-
-    def env_is_wrapped(
-        self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
-    ) -> list[bool]:
-        return [False for _ in self._get_indices(indices)]
-
-    def get_images(self) -> Sequence[np.ndarray | None]:
-        return [None for _ in range(self.num_envs)]
 
 
 class FrozenRunningMeanStd(RunningMeanStd):
