@@ -155,6 +155,12 @@ def test_a_registered_entry_runs_by_name_everywhere(monkeypatch) -> None:
     assert "\n  toy_regulator: a test entry" in cli_evaluate.policies_epilog()  # --help
     assert "toy_regulator" in policy_names("compare")
     assert "toy_regulator" not in policy_names("benchmark")
+    # entries registered after import: a residual agent's base and an imitation expert too
+    from training.agents.residual import make_base_policy
+    from training.learning.imitation import ImitationConfig
+
+    assert make_base_policy("toy_regulator", CONFIG).k == 0.03
+    assert ImitationConfig(expert="toy_regulator").expert == "toy_regulator"
     with pytest.raises(ValueError, match="policy 'toy_regulator' is already registered"):
         register_policy(entry)
     with pytest.raises(ValueError, match="description of 'x': expected one non-empty line"):

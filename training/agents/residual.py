@@ -80,16 +80,20 @@ def project(
 
 def make_base_policy(name: str, config: SlewConfig) -> Policy:
     """The classical policy ``name`` for ``config``: ``"reference"`` (the paper's controller
-    with null motion) or any name of ``baselines.policies.POLICY_NAMES``."""
+    with null motion) or any name in :mod:`baselines.registry`, those registered after
+    import included."""
     if name == "reference":
         from baselines.reference import ReferencePolicy
 
         return ReferencePolicy.for_config(config, null_motion=True)
-    from baselines.policies import POLICY_NAMES, make_policy
+    from baselines.policies import make_policy
+    from baselines.registry import policy_names
 
-    if name not in POLICY_NAMES:
+    # the live registry, not baselines.policies.POLICY_NAMES (its names at import): a
+    # register_policy entry runs by name everywhere, a residual base included
+    if name not in policy_names():
         raise ValueError(
-            f"residual base policy: unknown {name!r}; known: {', '.join(POLICY_NAMES)}"
+            f"residual base policy: unknown {name!r}; known: {', '.join(policy_names())}"
         )
     return make_policy(name, config)
 

@@ -625,9 +625,9 @@ class ImitationConfig:
     """Minibatch steps of the behaviour-cloning term after each rollout."""
 
     def __post_init__(self) -> None:
-        from baselines.policies import POLICY_NAMES
+        from baselines.registry import policy_names
 
-        experts = (*POLICY_NAMES, PRIVILEGED)
+        experts = (*policy_names(), PRIVILEGED)  # the live registry, entries added later too
         if self.expert not in experts:
             raise ValueError(
                 f"imitation.expert: expected one of {', '.join(experts)}, got {self.expert!r}"
