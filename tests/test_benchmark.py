@@ -25,6 +25,8 @@ from training.evaluation.benchmark import (
     run_level,
     where_it_breaks,
 )
+from training.evaluation.report import win_bars_text
+from training.evaluation.results import win_bars
 
 # Two cheap families: one of task features on paper_yaw_offset, one of reset options.
 TWO = ("sensing", "yaw_offset")
@@ -228,6 +230,52 @@ def test_where_it_breaks_on_a_hand_made_result():
         ("g", 50.0),
     ]
     assert where_it_breaks(report)["every_classical_fails"][1]["family"] == "g"
+
+
+def test_win_bars_are_what_agent_wins_asks():
+    # f: a holds 100% at 0 (no bar there); at 1 a has the success, b the pointing and the
+    # margin while failing; c raises. g: every classical policy at 100%, no bar.
+    report = {
+        "families": {"f": {"levels": [0.0, 1.0]}, "g": {"levels": [0.0]}},
+        "policies": {
+            "a": {"kind": "classical"},
+            "b": {"kind": "classical"},
+            "c": {"kind": "classical"},
+            "rl": {"kind": "agent"},
+        },  # fmt: skip
+        "results": [
+            _entry("a", "f", 0.0, 1.0),
+            _entry("b", "f", 0.0, 0.9),
+            _entry("a", "f", 1.0, 0.6, error=0.5, measure=0.01),
+            _entry("b", "f", 1.0, 0.0, error=0.2, measure=0.4),
+            _entry("c", "f", 1.0, None, status="failed"),
+            _entry("a", "g", 0.0, 1.0),
+            _entry("b", "g", 0.0, 1.0),
+        ],  # fmt: skip
+    }
+    assert win_bars(report) == [{
+        "family": "f", "level": 1.0, "success_above": 0.6, "success_by": "a",
+        "median_error_at_most": 0.2, "median_error_by": "b", "min_m_at_least": 0.4,
+        "min_m_by": "b", "min_m_by_success": 0.0, "raised": ["c"],
+    }]  # fmt: skip
+    # exactly at the bars (and a hair above on success) is a win; a hair short of any bar
+    # is not
+    for error, measure, success, won in (
+        (0.2, 0.4, 0.65, True), (0.2001, 0.4, 0.65, False), (0.2, 0.3999, 0.65, False),
+        (0.2, 0.4, 0.6, None),
+    ):  # fmt: skip
+        report["results"] = [r for r in report["results"] if r["policy"] != "rl"]
+        report["results"].append(_entry("rl", "f", 1.0, success, error=error, measure=measure))
+        wins = agent_wins(report)
+        assert (len(wins["wins"]), len(wins["success_only"])) == {
+            True: (1, 0),
+            False: (0, 1),
+            None: (0, 0),
+        }[won], (error, measure, success)
+    text = "\n".join(win_bars_text(report))
+    assert "| f | 1 | 60% (a; raised: c) | 0.2 (b) | 0.4 (b, 0% success) |" in text
+    report["results"] = [r for r in report["results"] if r["level"] != 1.0]
+    assert win_bars(report) == [] and win_bars_text(report) == []
 
 
 def test_default_exclusions_and_explicit_policies():

@@ -79,6 +79,7 @@ from training.evaluation.results import (
     DEFAULT_SEED,
     result_index,
     success_of,
+    win_bars,
 )
 
 QUICK_EPISODES = 4
@@ -703,6 +704,7 @@ def benchmark(
     }
     report["where_it_breaks"] = where_it_breaks(report)
     report["agent_wins"] = agent_wins(report)
+    report["win_bars"] = win_bars(report)
     report["load_average_start"] = list(load_start)
     report["load_average_end"] = list(os.getloadavg())
     report["wall_time_s"] = time.monotonic() - start

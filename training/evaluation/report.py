@@ -20,6 +20,7 @@ from training.evaluation.results import (
     DEFAULT_EPISODES,
     DEFAULT_SEED,
     result_index,
+    win_bars,
 )
 
 
@@ -300,6 +301,36 @@ def _chunk_text(report: dict[str, Any]) -> str:
     )
 
 
+def win_bars_text(report: dict[str, Any]) -> list[str]:
+    """The section "What a win has to clear" (:func:`training.evaluation.results.win_bars`),
+    with its trailing blank line; nothing where every level has a classical 100%."""
+    bars = win_bars(report)
+    if not bars:
+        return []
+    lines = [
+        "## What a win has to clear",
+        "",
+        "At the levels where no classical policy succeeds in every episode, what a policy "
+        "has to reach to beat every classical one there (the findings' rule): a higher "
+        "success rate, a median final error no larger and a min m no smaller, each the best "
+        "classical figure, with the policy that sets it (for the margin, that policy's own "
+        "success rate beside it).",
+        "",
+        "| family | level | success above | median final error (deg) at most | min m at least |",
+        "|---|---|---|---|---|",
+    ]
+    for b in bars:
+        raised = f"; raised: {', '.join(b['raised'])}" if b["raised"] else ""
+        by = b["success_by"] if b["success_above"] > 0 else "none succeeds"
+        lines.append(
+            f"| {b['family']} | {_level(b['level'])} | {100 * b['success_above']:.0f}% "
+            f"({by}{raised}) | {_num(b['median_error_at_most'], 3)} "
+            f"({b['median_error_by']}) | {_num(b['min_m_at_least'])} ({b['min_m_by']}, "
+            f"{100 * b['min_m_by_success']:.0f}% success) |"
+        )
+    return [*lines, ""]
+
+
 def report_text(
     report: dict[str, Any], figures: dict[str, str], json_link: str | None = None
 ) -> str:
@@ -338,6 +369,7 @@ def report_text(
         "",
         breaks_table(report),
         "",
+        *win_bars_text(report),
         "## The families",
         "",
         "| family | what varies | difficulty | levels | scenario | `gsr_tuned` |",
