@@ -37,7 +37,9 @@ ENV_ID = "CMGSlew-v0"
 
 class _KernelVecEnv(VecEnv):
     """What :class:`SB3VecEnv` and :class:`MixtureVecEnv` share: sub-envs that are rows of
-    batched kernels, not wrapped Gymnasium envs, and render nothing."""
+    batched kernels (``_blocks``: each batched env and the sub-envs it holds), not wrapped
+    Gymnasium envs, whose attributes and methods are their batched env's, and that render
+    nothing."""
 
     def __init__(self, num_envs: int, observation_space: Any, action_space: Any) -> None:
         super().__init__(num_envs, observation_space, action_space)
@@ -51,6 +53,28 @@ class _KernelVecEnv(VecEnv):
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [None for _ in range(self.num_envs)]
+
+    def _blocks(self) -> list[tuple[Any, slice]]:
+        """The batched envs and the sub-envs each one holds, in order."""
+        raise NotImplementedError
+
+    def _batched_env_of(self, i: int) -> Any:
+        for venv, sl in self._blocks():
+            if sl.start <= i < sl.stop:
+                return venv
+        raise IndexError(i)
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """Each requested sub-env's batched env's attribute (its sub-envs share it)."""
+        return [getattr(self._batched_env_of(i), attr_name) for i in self._get_indices(indices)]
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs
+    ) -> list[Any]:
+        """Call a method of each batched env once; its result per requested sub-env."""
+        results = {id(venv): getattr(venv, method_name)(*method_args, **method_kwargs)
+                   for venv, _ in self._blocks()}  # fmt: skip
+        return [results[id(self._batched_env_of(i))] for i in self._get_indices(indices)]
 
 
 class SB3VecEnv(_KernelVecEnv):
@@ -127,23 +151,14 @@ class SB3VecEnv(_KernelVecEnv):
     def close(self) -> None:
         self.venv.close()
 
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        """The batched env's attribute, once per requested sub-env (they share it)."""
-        value = getattr(self.venv, attr_name)
-        return [value for _ in self._get_indices(indices)]
+    def _blocks(self) -> list[tuple[Any, slice]]:
+        return [(self.venv, slice(0, self.num_envs))]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         raise AttributeError(
             f"set_attr({attr_name!r}): the sub-envs of SB3VecEnv share one batched env; "
             "build a new SB3VecEnv with other keyword arguments instead"
         )
-
-    def env_method(
-        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs
-    ) -> list[Any]:
-        """Call a method of the batched env once and return its result per sub-env."""
-        result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
-        return [result for _ in self._get_indices(indices)]
 
 
 class MemoryVecEnv(VecEnvWrapper):
@@ -276,29 +291,14 @@ class MixtureVecEnv(_KernelVecEnv):
         for p in self.parts:
             p.close()
 
-    def _part_of(self, i: int) -> SB3VecEnv:
-        for p, sl in zip(self.parts, self.slices, strict=True):
-            if sl.start <= i < sl.stop:
-                return p
-        raise IndexError(i)
-
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        """Each requested sub-env's part's attribute."""
-        return [getattr(self._part_of(i).venv, attr_name) for i in self._get_indices(indices)]
+    def _blocks(self) -> list[tuple[Any, slice]]:
+        return [(p.venv, sl) for p, sl in zip(self.parts, self.slices, strict=True)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         raise AttributeError(
             f"set_attr({attr_name!r}): the sub-envs of a mixture share their parts' batched "
             "envs; build a new mixture with other keyword arguments instead"
         )
-
-    def env_method(
-        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs
-    ) -> list[Any]:
-        """Call a method of each part's batched env once; its result per requested sub-env."""
-        results = {id(p): getattr(p.venv, method_name)(*method_args, **method_kwargs)
-                   for p in self.parts}  # fmt: skip
-        return [results[id(self._part_of(i))] for i in self._get_indices(indices)]
 
 
 class FrozenRunningMeanStd(RunningMeanStd):
