@@ -77,6 +77,7 @@ from training.evaluation.results import (
     CLASSICAL_ENV_ID,
     DEFAULT_EPISODES,
     DEFAULT_SEED,
+    classical_rivals,
     result_index,
     success_of,
     win_bars,
@@ -508,51 +509,45 @@ def agent_wins(report: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
     one of them.
     """
     index = result_index(report)
-    classical = [n for n, p in report["policies"].items() if p["kind"] == "classical"]
+    by_level = classical_rivals(report)
     others = [n for n, p in report["policies"].items() if p["kind"] != "classical"]
     wins, success_only = [], []
     for name in others:
-        for fam, info in report["families"].items():
-            for lv in (float(x) for x in info["levels"]):
-                mine = index.get((name, fam, lv))
-                if mine is None or mine["status"] != "ok":
-                    continue
-                rivals = [index[(c, fam, lv)] for c in classical if (c, fam, lv) in index]
-                if not rivals or any(success_of(mine) <= success_of(r) for r in rivals):
-                    continue
-                worse = [
-                    r["policy"]
-                    for r in rivals
-                    if r["status"] == "ok"
-                    and (
-                        mine["final_error_deg_median"] > r["final_error_deg_median"]
-                        or mine["min_singularity_measure_min"] < r["min_singularity_measure_min"]
-                    )
-                ]
-                best = max(rivals, key=success_of)
-                row = {
-                    "policy": name,
-                    "family": fam,
-                    "level": lv,
-                    "success_rate": mine["success_rate"],
-                    "settling_time_s_median": mine.get("aggregate", {}).get(
-                        "settling_time_s_median"
-                    ),
-                    "best_classical": best["policy"],
-                    "best_classical_success_rate": success_of(best),
-                    "best_classical_settling_time_s_median": (best.get("aggregate") or {}).get(
-                        "settling_time_s_median"
-                    ),
-                    "worse_pointing_or_margin_than": worse,
-                }
-                for key in ("final_gimbal_drift_deg_median", "gimbal_effort_rad2_per_s_mean"):
-                    theirs = [
-                        r[key] for r in rivals if r["status"] == "ok" and r.get(key) is not None
-                    ]
-                    row[key] = mine.get(key)
-                    row[f"classical_{key}_range"] = [min(theirs), max(theirs)] if theirs else None
+        for (fam, lv), rivals in by_level.items():
+            mine = index.get((name, fam, lv))
+            if mine is None or mine["status"] != "ok":
+                continue
+            if not rivals or any(success_of(mine) <= success_of(r) for r in rivals):
+                continue
+            worse = [
+                r["policy"]
+                for r in rivals
+                if r["status"] == "ok"
+                and (
+                    mine["final_error_deg_median"] > r["final_error_deg_median"]
+                    or mine["min_singularity_measure_min"] < r["min_singularity_measure_min"]
+                )
+            ]
+            best = max(rivals, key=success_of)
+            row = {
+                "policy": name,
+                "family": fam,
+                "level": lv,
+                "success_rate": mine["success_rate"],
+                "settling_time_s_median": mine.get("aggregate", {}).get("settling_time_s_median"),
+                "best_classical": best["policy"],
+                "best_classical_success_rate": success_of(best),
+                "best_classical_settling_time_s_median": (best.get("aggregate") or {}).get(
+                    "settling_time_s_median"
+                ),
+                "worse_pointing_or_margin_than": worse,
+            }
+            for key in ("final_gimbal_drift_deg_median", "gimbal_effort_rad2_per_s_mean"):
+                theirs = [r[key] for r in rivals if r["status"] == "ok" and r.get(key) is not None]
+                row[key] = mine.get(key)
+                row[f"classical_{key}_range"] = [min(theirs), max(theirs)] if theirs else None
 
-                (success_only if worse else wins).append(row)
+            (success_only if worse else wins).append(row)
     return {"wins": wins, "success_only": success_only}
 
 
