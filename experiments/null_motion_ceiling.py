@@ -50,15 +50,7 @@ class LocalNullLaw:
             starts = np.asarray(episode_start, dtype=bool)
             self.home[starts] = sigma[starts]
         drift = np.angle(np.exp(1j * (sigma - self.home)))
-        grad = np.zeros_like(sigma)
-        h = 1e-4  # central differences of m: four extra evaluations, no closed form needed
-        for j in range(4):
-            e = np.zeros(4)
-            e[j] = h
-            grad[..., j] = (
-                physics.singularity_measure(sigma + e, self.beta)
-                - physics.singularity_measure(sigma - e, self.beta)
-            ) / (2 * h)
+        grad = physics.singularity_gradient(sigma, self.beta)
         return np.clip(-self.k * drift + self.g * grad, -1.0, 1.0), state
 
 

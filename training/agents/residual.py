@@ -87,14 +87,12 @@ def make_base_policy(name: str, config: SlewConfig) -> Policy:
 
         return ReferencePolicy.for_config(config, null_motion=True)
     from baselines.policies import make_policy
-    from baselines.registry import policy_names
+    from baselines.registry import policy_names, unknown_policy_reason
 
     # the live registry, not baselines.policies.POLICY_NAMES (its names at import): a
     # register_policy entry runs by name everywhere, a residual base included
     if name not in policy_names():
-        raise ValueError(
-            f"residual base policy: unknown {name!r}; known: {', '.join(policy_names())}"
-        )
+        raise ValueError(f"residual base policy: {unknown_policy_reason(name)}")
     return make_policy(name, config)
 
 
